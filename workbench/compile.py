@@ -1,0 +1,79 @@
+"""Compile CasADi Functions to native code at run time, with a disk cache and a fallback.
+
+:func:`compiled` generates C for a Function, builds it with the system C compiler into a shared
+library and loads it with ``casadi.external``. Libraries are cached under
+``$WORKBENCH_CACHE`` (default ``~/.cache/workbench/casadi``) by a hash of the Function's serialised
+form, so a Function is compiled once per machine. Where no compiler exists, or compilation fails, or
+``WORKBENCH_NO_COMPILE=1`` is set, the Function is returned unchanged and runs in CasADi's virtual
+machine: results are identical, only slower.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+_FAILED: set[str] = set()
+
+
+def cache_dir() -> Path:
+    """Folder holding compiled libraries."""
+    root = os.environ.get("WORKBENCH_CACHE") or Path.home() / ".cache" / "workbench" / "casadi"
+    return Path(root)
+
+
+def compiler() -> str | None:
+    """Path of the C compiler used, or None when none is available or compilation is disabled."""
+    if os.environ.get("WORKBENCH_NO_COMPILE", "") not in ("", "0"):
+        return None
+    return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+
+
+def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """Return a natively compiled equivalent of ``fun``, or ``fun`` itself as a fallback.
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        Function to compile (must not call plugins such as CVODES).
+    flags : tuple of str
+        Compiler optimisation flags.
+
+    Returns
+    -------
+    casadi.Function
+        Same name, inputs and outputs as ``fun``.
+    """
+    cc = compiler()
+    if cc is None:
+        return fun
+    key = hashlib.sha256(fun.serialize().encode() + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:24]
+    if key in _FAILED:
+        return fun
+    folder = cache_dir()
+    library = folder / f"{fun.name()}_{key}.so"
+    if not library.exists():
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=folder) as build:
+                source = f"{fun.name()}_{key}.c"
+                generator = ca.CodeGenerator(source, {"with_header": False})
+                generator.add(fun)
+                generator.generate(build + os.sep)
+                partial = Path(build) / (library.name + ".part")
+                subprocess.run([cc, *flags, "-fPIC", "-shared", str(Path(build) / source), "-o", str(partial), "-lm"],
+                               check=True, capture_output=True, text=True, timeout=600)
+                os.replace(partial, library)  # atomic: concurrent builders never load half a library
+        except (OSError, subprocess.SubprocessError, RuntimeError) as error:
+            _FAILED.add(key)
+            detail = getattr(error, "stderr", "") or str(error)
+            warnings.warn(f"compiling {fun.name()} failed, using CasADi's virtual machine: {detail.strip()[:200]}")
+            return fun
+    return ca.external(fun.name(), str(library))
