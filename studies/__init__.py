@@ -1,0 +1,55 @@
+"""Studies: one module per thesis table or figure family, run by ``workbench reproduce``.
+
+Each module defines ``INFO`` (a :class:`StudyInfo`) and ``run(context) -> dict``; register it in
+:data:`REGISTRY` below.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class StudyInfo:
+    """What ``workbench list`` shows of a study.
+
+    Attributes
+    ----------
+    name : str
+        Command-line name and output folder.
+    title : str
+        One-line description.
+    regenerates : tuple of str
+        Thesis tables and figures it regenerates.
+    runtime_full, runtime_quick : str
+        Rough run times on a two-core machine.
+    module : str
+        Module holding ``run``.
+    """
+
+    name: str
+    title: str
+    regenerates: tuple[str, ...]
+    runtime_full: str
+    runtime_quick: str
+    module: str
+
+    def load_run(self):
+        """The study's ``run(context)`` function."""
+        return importlib.import_module(self.module).run
+
+
+REGISTRY: dict[str, StudyInfo] = {
+    info.name: info
+    for info in (
+        StudyInfo(
+            name="pem",
+            title="Open-loop prediction-error identification of the two-mass ECP 205 plant, repeated trials per inertia ratio",
+            regenerates=("Table 3.1 'Open Loop'", "Table 3.2 'Open Loop'", "Fig 3.7", "Fig 3.8"),
+            runtime_full="~30 s",
+            runtime_quick="~5 s",
+            module="studies.pem",
+        ),
+    )
+}
