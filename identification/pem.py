@@ -364,7 +364,7 @@ def _result(model, data, settings, fun, solution, p0) -> PEMResult:
         covariance_ok = False
     if not covariance_ok:
         message += "; the Jacobian is rank deficient: the parameters are not identifiable from these data"
-    success = bool(solution.success) and covariance_ok and np.all(np.isfinite(p))
+    success = bool(solution.success and covariance_ok and np.all(np.isfinite(p)))
     offset = model.np
     x0 = np.zeros(model.nx)
     if settings.initial_state == "estimate":

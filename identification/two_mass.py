@@ -63,7 +63,7 @@ def identify_two_mass(
     converged = {n: r for n, r in results.items() if r.success}
     pool = converged or results
     chosen = min(pool, key=lambda n: pool[n].fun)
-    summary = {name: {"start": start.as_dict(), "success": results[name].success, "cost": results[name].fun}
+    summary = {name: {"start": start.as_dict(), "success": bool(results[name].success), "cost": float(results[name].fun)}
                for name, start in starts.items()}
     summary["chosen"] = chosen
     return results[chosen], summary

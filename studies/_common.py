@@ -151,7 +151,7 @@ def run_study(name: str, title: str, thesis_tables: list[str], run: Callable[[St
     out.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=f".{name}.partial-", dir=out))
     try:
-        with Recording(f"workbench/{name}", path=scratch / "recording.rrd", spawn=spawn) as recording:
+        with Recording(f"workbench_{name.replace('-', '_')}", path=scratch / "recording.rrd", spawn=spawn) as recording:
             context = StudyContext(name=name, folder=scratch, seed=seed, quick=quick, recording=recording)
             body = run(context)
             result = {

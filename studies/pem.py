@@ -93,12 +93,12 @@ def run(context: StudyContext) -> dict:
             whites.append(result.analysis.white)
             fits.append(result.fit_simulation)
             z_scores.append((result.x - truth.vector()) / result.std)
-            entity = f"pem/{ratio}/trial_{trial}"
+            entity = f"pem/{_key(ratio)}/trial_{trial}"
             y_sim = simulate_estimate(result, model, data)
             rec.log_series(f"{entity}/input", data.t, data.u, names=["u (N m)"])
             rec.log_series(f"{entity}/velocity", data.t, np.column_stack([data.y, y_sim]),
                            names=["measured w1 (rad/s)", "model w1 (rad/s)"])
-            rec.log_iteration(f"pem/{ratio}/estimate_over_truth", trial, result.x / truth.vector())
+            rec.log_iteration(f"pem/{_key(ratio)}/estimate_over_truth", trial, result.x / truth.vector())
             if trial == 0 and ratio == "1:1":
                 _figure_excitation(context, data, y_sim, result)
                 _figure_residuals(context, result)
@@ -145,11 +145,16 @@ def run(context: StudyContext) -> dict:
         )
     _figure_bode(context, mean_plants)
     rec.set_default_layout(
-        time_series=["pem/1:1/trial_0/velocity", "pem/1:1/trial_0/input"],
-        iteration_series=[f"pem/{r}/estimate_over_truth" for r in THESIS_PLANTS],
+        time_series=["pem/ratio_1_1/trial_0/velocity", "pem/ratio_1_1/trial_0/input"],
+        iteration_series=[f"pem/{_key(r)}/estimate_over_truth" for r in THESIS_PLANTS],
         text=["table"],
     )
     return {"settings": settings, "tables": tables, "checks": checks, "findings": findings, "extra": extra}
+
+
+def _key(ratio: str) -> str:
+    """Entity-path form of an inertia ratio: '1:3' -> 'ratio_1_3'."""
+    return "ratio_" + ratio.replace(":", "_")
 
 
 def _figure_excitation(context: StudyContext, data, y_sim, result) -> None:

@@ -61,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--initial", default="", help="initial guesses, e.g. J1=2e-3,C1=1e-3 (the rest from the data)")
     ident.add_argument("--noise-model", default="output-error", choices=["output-error", "innovations"])
     ident.add_argument("--initial-state", default="estimate", choices=["estimate", "zero"])
+    ident.add_argument("--max-nfev", type=int, default=200, help="largest number of model evaluations per start (default 200)")
     ident.add_argument("--seed", type=_seed, default=0, help="accepted for uniformity; the method draws no random numbers")
     return parser
 
@@ -117,8 +118,8 @@ def _identify(args) -> int:
 
         for name, value in initial.items():  # validates each guess before any work
             TwoMassParameters(**{**dict.fromkeys(TwoMassParameters.names, 1.0), name: value})
+    settings = PEMSettings(noise_model=args.noise_model, initial_state=args.initial_state, max_nfev=args.max_nfev)
     data = load_csv(args.data, min_samples=80)
-    settings = PEMSettings(noise_model=args.noise_model, initial_state=args.initial_state)
     result, starts = identify_two_mass(data, initial, settings)
     print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s; starts tried: "
           + ", ".join(f"{k} ({'converged' if v['success'] else 'not converged'})" for k, v in starts.items() if k != "chosen"))
