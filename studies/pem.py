@@ -23,6 +23,7 @@ from identification.two_mass import identify_two_mass  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
 from workbench.experiment import SensorSettings, VirtualECP205  # noqa: E402
 from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters, transfer_function, two_mass_model  # noqa: E402
+from workbench.plots import compare_figure, residual_figure  # noqa: E402
 from workbench.signals import gaussian_plus_steps  # noqa: E402
 
 # Thesis Tables 3.1 and 3.2, "Open Loop" column: mean and standard deviation over ten trials.
@@ -100,8 +101,9 @@ def run(context: StudyContext) -> dict:
                            names=["measured w1 (rad/s)", "model w1 (rad/s)"])
             rec.log_iteration(f"pem/{_key(ratio)}/estimate_over_truth", trial, result.x / truth.vector())
             if trial == 0 and ratio == "1:1":
-                _figure_excitation(context, data, y_sim, result)
-                _figure_residuals(context, result)
+                compare_figure(data, y_sim, result.fit_simulation, context.figure_path("fig_3_7_excitation"),
+                               "Fig. 3.7 (regenerated): excitation and measured motor velocity, ratio 1:1, trial 0")
+                residual_figure(result.analysis, context.figure_path("residual_analysis"))
             context.progress(f"{ratio} trial {trial + 1}/{settings.trials}: fit {result.fit_simulation:.2f} %")
         estimates, stds, z_scores = np.array(estimates), np.array(stds), np.array(z_scores)
         mean = estimates.mean(axis=0)
@@ -128,15 +130,23 @@ def run(context: StudyContext) -> dict:
             "residuals_white": whites,
             "standardized_errors": z_scores.tolist(),
         }
-        thesis_rel = {n: THESIS_OPEN_LOOP[table][n][1] / THESIS_OPEN_LOOP[table][n][0] for n in ("C1", "C2")}
+        thesis_rel = {n: THESIS_OPEN_LOOP[table][n][1] / THESIS_OPEN_LOOP[table][n][0] for n in TwoMassParameters.names}
         ours_rel = {n: spread[i] / mean[i] for i, n in enumerate(TwoMassParameters.names)}
+        # For small noise the spread of every estimate scales with the noise level: the factor that
+        # would give the thesis' C1 spread, applied to J1, tests whether noise can be the cause.
+        scale = thesis_rel["C1"] / ours_rel["C1"] if ours_rel["C1"] > 0 else float("inf")
+        implied_j1 = scale * ours_rel["J1"]
+        extra[ratio]["noise_scale_for_thesis_C1_spread"] = scale
+        extra[ratio]["implied_J1_relative_spread"] = implied_j1
         findings.append(
             f"{ratio}: the thesis' trial-to-trial spread of C1 and C2 is {100 * thesis_rel['C1']:.0f} % and "
             f"{100 * thesis_rel['C2']:.0f} % of the mean; measurement noise at our settings gives "
-            f"{100 * ours_rel['C1']:.2f} % and {100 * ours_rel['C2']:.2f} %. Noise cannot explain the thesis' "
-            "spread; it must come from the real rig (unmodelled effects such as Coulomb friction, or changes between "
-            "trials), which the virtual "
-            "ECP 205 does not model, so our std column is the noise-only floor, not a reproduction."
+            f"{100 * ours_rel['C1']:.2f} % and {100 * ours_rel['C2']:.2f} %. Noise {scale:.0f} times larger would "
+            f"match the C1 spread, but would then also spread J1 by {100 * implied_j1:.1f} % "
+            f"({implied_j1 * truth.J1:.2e} kg m^2), where the thesis reports +-0.00e-3 (below 0.2 %). The thesis' "
+            "damping spread is therefore not measurement noise: it comes from the real rig (effects the virtual "
+            "ECP 205 does not model, such as Coulomb friction fitted as viscous damping at different speeds, or "
+            "changes between trials). Our std column is the noise-only floor, not a reproduction of the thesis' spread."
         )
         findings.append(
             f"{ratio}: residuals passed the whiteness test (alpha 0.01) in {sum(whites)} of {len(whites)} trials "
@@ -155,42 +165,6 @@ def run(context: StudyContext) -> dict:
 def _key(ratio: str) -> str:
     """Entity-path form of an inertia ratio: '1:3' -> 'ratio_1_3'."""
     return "ratio_" + ratio.replace(":", "_")
-
-
-def _figure_excitation(context: StudyContext, data, y_sim, result) -> None:
-    """Fig. 3.7: input torque and measured velocity of one trial, with the identified model's output."""
-    fig, (ax_u, ax_y) = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
-    ax_u.plot(data.t, data.u, lw=0.6)
-    ax_u.set_ylabel("input torque u (N m)")
-    ax_u.set_title("Fig. 3.7 (regenerated): excitation and measured motor velocity, ratio 1:1, trial 0")
-    ax_y.plot(data.t, data.y, lw=0.6, label="measured")
-    ax_y.plot(data.t, y_sim, lw=0.6, ls="--", label=f"identified model (fit {result.fit_simulation:.1f} %)")
-    ax_y.set_ylabel("motor velocity w1 (rad/s)")
-    ax_y.set_xlabel("time (s)")
-    ax_y.legend(loc="upper right")
-    for ax in (ax_u, ax_y):
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_3_7_excitation"), dpi=120)
-    plt.close(fig)
-
-
-def _figure_residuals(context: StudyContext, result) -> None:
-    """Residual autocorrelation and input cross-correlation with their confidence bands."""
-    a = result.analysis
-    fig, (ax_e, ax_u) = plt.subplots(2, 1, figsize=(8, 5))
-    ax_e.stem(a.lags, a.autocorrelation)
-    ax_e.set_title(f"residual autocorrelation (whiteness p = {a.whiteness_p_value:.3g})")
-    ax_u.stem(a.cross_lags, a.cross_correlation)
-    ax_u.set_title(f"residual-input cross-correlation (independence p = {a.independence_p_value:.3g})")
-    for ax in (ax_e, ax_u):
-        ax.axhspan(-a.bound, a.bound, color="tab:blue", alpha=0.15, label=f"{100 * (1 - a.alpha):.0f} % band")
-        ax.set_xlabel("lag (samples)")
-        ax.grid(alpha=0.3)
-    ax_e.legend(loc="upper right")
-    fig.tight_layout()
-    fig.savefig(context.figure_path("residual_analysis"), dpi=120)
-    plt.close(fig)
 
 
 def _figure_bode(context: StudyContext, mean_plants: dict) -> None:

@@ -113,7 +113,10 @@ def test_identify_a_rig_ten_times_larger_than_the_thesis(tmp_path, capsys):
     data = _record(BIG_RIG, seed=5, scale=10.0, noise=0.01)
     csv_path, json_path = tmp_path / "rig.csv", tmp_path / "est.json"
     write_csv(csv_path, data)
-    assert main(["identify", "torsional", "--data", str(csv_path), "--json", str(json_path)]) == 0
+    argv = ["identify", "torsional", "--data", str(csv_path), "--json", str(json_path), "--plot", str(tmp_path / "fig")]
+    assert main(argv) == 0
+    assert (tmp_path / "fig_compare.png").stat().st_size > 10_000
+    assert (tmp_path / "fig_residuals.png").stat().st_size > 10_000
     estimate = json.loads(json_path.read_text())
     assert estimate["success"] is True
     assert set(estimate["params"]) == set(TwoMassParameters.names)

@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--data", type=Path, required=True, help="CSV with columns t (s), u (N m), y (rad/s)")
     ident.add_argument("--json", type=Path, help="write the estimates as JSON here")
     ident.add_argument("--initial", default="", help="initial guesses, e.g. J1=2e-3,C1=1e-3 (the rest from the data)")
+    ident.add_argument("--plot", type=Path, help="write compare and residual figures to this PNG stem")
     ident.add_argument("--noise-model", default="output-error", choices=["output-error", "innovations"])
     ident.add_argument("--initial-state", default="estimate", choices=["estimate", "zero"])
     ident.add_argument("--max-nfev", type=int, default=200, help="largest number of model evaluations per start (default 200)")
@@ -132,6 +133,17 @@ def _identify(args) -> int:
     if args.json is not None:
         _write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
+    if args.plot is not None and result.success:
+        from identification.pem import simulate_estimate
+        from workbench.plants.torsional import two_mass_model
+        from workbench.plots import compare_figure, residual_figure
+
+        stem = args.plot.with_suffix("")
+        stem.parent.mkdir(parents=True, exist_ok=True)
+        compare_figure(data, simulate_estimate(result, two_mass_model(), data), result.fit_simulation,
+                       stem.with_name(stem.name + "_compare.png"), f"{args.data.name}: measured and identified model")
+        residual_figure(result.analysis, stem.with_name(stem.name + "_residuals.png"))
+        print(f"wrote {stem}_compare.png and {stem}_residuals.png")
     return 0 if result.success else EXIT_FAILED
 
 
