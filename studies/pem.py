@@ -99,13 +99,14 @@ def run(context: StudyContext) -> dict:
             rec.log_series(f"{entity}/input", data.t, data.u, names=["u (N m)"])
             rec.log_series(f"{entity}/velocity", data.t, np.column_stack([data.y, y_sim]),
                            names=["measured w1 (rad/s)", "model w1 (rad/s)"])
-            rec.log_iteration(f"pem/{_key(ratio)}/estimate_over_truth", trial, result.x / truth.vector())
             if trial == 0 and ratio == "1:1":
                 compare_figure(data, y_sim, result.fit_simulation, context.figure_path("fig_3_7_excitation"),
                                "Fig. 3.7 (regenerated): excitation and measured motor velocity, ratio 1:1, trial 0")
                 residual_figure(result.analysis, context.figure_path("residual_analysis"))
             context.progress(f"{ratio} trial {trial + 1}/{settings.trials}: fit {result.fit_simulation:.2f} %")
         estimates, stds, z_scores = np.array(estimates), np.array(stds), np.array(z_scores)
+        rec.log_series(f"pem/{_key(ratio)}/estimate_over_truth", np.arange(settings.trials), estimates / truth.vector(),
+                       names=[f"{n} estimate / truth" for n in TwoMassParameters.names], timeline="iteration")
         mean = estimates.mean(axis=0)
         spread = estimates.std(axis=0, ddof=1) if settings.trials > 1 else np.zeros(5)
         mean_plants[ratio] = TwoMassParameters.from_vector(mean)
