@@ -30,7 +30,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from identification.residuals import ResidualAnalysis, fit_percent, residual_analysis
-from workbench.compile import compiled
+from workbench.compile import compiled, evaluate
 from workbench.errors import InputError
 from workbench.experiment import ExperimentData
 from workbench.plants.base import LinearStateSpaceModel
@@ -334,11 +334,20 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
         if model.state_names[0] == model.output_names[0]:
             z0[model.np] = data.y[0]  # the output is the first state: start from the first sample
 
+    last = {}
+
+    def evaluated(z):  # least_squares asks for residuals and Jacobian at the same points: evaluate once
+        key = z.tobytes()
+        if key not in last:
+            last.clear()
+            last[key] = evaluate(fun, z, u, y)
+        return last[key]
+
     def residuals(z):
-        return np.array(fun(z, u, y)[0]).ravel()
+        return evaluated(z)[0].ravel()
 
     def jacobian(z):
-        return np.array(fun(z, u, y)[1])
+        return evaluated(z)[1]
 
     solution = least_squares(residuals, z0, jac=jacobian, method="lm", x_scale="jac",
                              ftol=settings.tol, xtol=settings.tol, gtol=settings.tol, max_nfev=settings.max_nfev)
@@ -347,7 +356,7 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
 
 def _result(model, data, settings, fun, solution, p0) -> PEMResult:
     n, n_z = data.n_samples, solution.x.size
-    e, jac, y_sim = (np.array(v) for v in fun(solution.x, data.u[None, :], data.y[None, :]))
+    e, jac, y_sim = evaluate(fun, solution.x, data.u[None, :], data.y[None, :])
     e = e.ravel()
     sse = float(e @ e)
     sigma2 = sse / max(n - n_z, 1)
@@ -386,4 +395,4 @@ def simulate_estimate(result: PEMResult, model: LinearStateSpaceModel, data: Exp
     """Simulated output of the estimated model on ``data``'s input from the estimated ``x(0)`` (``compare``)."""
     fun = _residual_function(model, float(data.Ts), data.n_samples, "output-error", True)
     z = np.concatenate([np.log(result.x), result.x0])
-    return np.array(fun(z, data.u[None, :], data.y[None, :])[2]).ravel()
+    return evaluate(fun, z, data.u[None, :], data.y[None, :])[2].ravel()

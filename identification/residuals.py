@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
+from scipy import signal, stats
 
 
 @dataclass(frozen=True)
@@ -76,10 +76,8 @@ def _normalised_correlation(a: np.ndarray, b: np.ndarray, lags: np.ndarray) -> n
     scale = n * a.std() * b.std()
     if scale == 0:
         return np.zeros(lags.size)
-    out = np.empty(lags.size)
-    for i, k in enumerate(lags):
-        out[i] = np.dot(a[k:], b[: n - k]) if k >= 0 else np.dot(a[: n + k], b[-k:])
-    return out / scale
+    full = signal.correlate(a, b, mode="full", method="fft")  # full[n - 1 + k] = sum_t a(t + k) b(t)
+    return full[n - 1 + lags] / scale
 
 
 def residual_analysis(e, u, max_lag: int = 25, alpha: float = 0.01) -> ResidualAnalysis:

@@ -19,6 +19,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 _FAILED: set[str] = set()
 
@@ -77,3 +78,34 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function
             warnings.warn(f"compiling {fun.name()} failed, using CasADi's virtual machine: {detail.strip()[:200]}")
             return fun
     return ca.external(fun.name(), str(library))
+
+
+def evaluate(fun: ca.Function, *args) -> list[np.ndarray]:
+    """Call ``fun`` on numpy arrays and return numpy arrays, without CasADi ``DM`` conversions.
+
+    Uses CasADi's buffer interface (inputs and outputs are read and written in place, in CasADi's
+    column-major order); for a 15000-sample experiment this removes most of the cost of a call.
+    Outputs have the Function's matrix shapes. Functions with sparse inputs or outputs go through the
+    ordinary call.
+    """
+    if fun.n_in() != len(args):
+        raise ValueError(f"{fun.name()}: expected {fun.n_in()} arguments, got {len(args)}")
+    dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and all(
+        fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
+    if not dense:
+        return [np.array(value, dtype=float) for value in fun.call(list(args))]
+    buffer, trigger = fun.buffer()
+    inputs = []
+    for i, arg in enumerate(args):
+        rows, cols = fun.size_in(i)
+        flat = np.ascontiguousarray(np.asarray(arg, dtype=float).reshape(rows, cols).ravel(order="F"))
+        inputs.append(flat)  # keep alive until the call returns
+        buffer.set_arg(i, memoryview(flat))
+    outputs = []
+    for i in range(fun.n_out()):
+        rows, cols = fun.size_out(i)
+        flat = np.empty(rows * cols)
+        buffer.set_res(i, memoryview(flat))
+        outputs.append(flat.reshape(rows, cols, order="F"))
+    trigger()
+    return outputs

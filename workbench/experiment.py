@@ -17,7 +17,7 @@ from typing import Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
-from workbench.compile import compiled
+from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
 from workbench.plants.base import LinearStateSpaceModel
 from workbench.plants.torsional import TwoMassParameters, two_mass_model
@@ -226,8 +226,7 @@ class VirtualECP205:
         r = np.asarray(r, dtype=float).ravel()
         fun = _closed_loop_rollout(self.model, controller.step, self.Ts, r.size, self.sensor.resolution(self.Ts))
         noise = self.sensor.noise_std * self.rng.standard_normal(r.size)
-        yu, _ = fun(np.zeros(self.model.nx), np.zeros(controller.nxc), np.vstack([r, noise]),
-                    self.params.vector(), np.asarray(controller.q, dtype=float))
-        yu = np.array(yu)
+        yu, _ = evaluate(fun, np.zeros(self.model.nx), np.zeros(controller.nxc), np.vstack([r, noise]),
+                         self.params.vector(), np.asarray(controller.q, dtype=float))
         t = np.arange(r.size) * self.Ts
         return ExperimentData(t, yu[1], yu[0], self.Ts, r=r, meta={**self._meta(), "controller": controller.name})

@@ -17,7 +17,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from workbench.compile import compiled
+from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
 from workbench.plants.base import LinearStateSpaceModel, StateSpaceModel
 
@@ -225,10 +225,8 @@ def simulate(
     if x0.size != model.nx:
         raise InputError(f"x0: expected {model.nx} values, got {x0.size}")
     fun = _compiled_experiment(model, float(Ts), u.shape[1], method, int(substeps))
-    x, y, xf = fun(x0, u, vector)
-    return SimulationResult(
-        t=np.arange(u.shape[1]) * float(Ts), x=np.array(x), u=u, y=np.array(y), x_final=np.array(xf).ravel()
-    )
+    x, y, xf = evaluate(fun, x0, u, vector)
+    return SimulationResult(t=np.arange(u.shape[1]) * float(Ts), x=x, u=u, y=y, x_final=xf.ravel())
 
 
 def discrete_rollout(step: ca.Function, n_samples: int, name: str = "rollout") -> ca.Function:
