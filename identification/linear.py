@@ -124,7 +124,7 @@ def two_mass_initial_guess(y, u, Ts: float) -> TwoMassParameters:
         try:
             num, den = discrete_to_continuous(arx(y, u, Ts, 3, 3, iterations))
             num = num[-3:] if num.size >= 3 else np.concatenate([np.zeros(3 - num.size), num])
-            return two_mass_from_transfer_function(num, den / den[0])
+            return two_mass_from_transfer_function(num, den / den[0], lenient=True)
         except (InputError, np.linalg.LinAlgError, ValueError) as error:
             reasons.append(str(error))
     raise InputError("could not derive initial parameters from the data (" + "; ".join(reasons[:2])

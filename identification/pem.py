@@ -11,8 +11,10 @@ Predictors (the ``noise_model`` setting):
 * ``'output-error'``: ``y_hat`` is the simulated output; the maximum-likelihood estimator when the
   measurement noise is white (the virtual ECP 205). The one-step prediction equals the simulation.
 * ``'innovations'``: the steady-state Kalman predictor ``x(k+1) = Phi x + Gamma u + K (y - C x)`` with
-  ``K`` estimated (MATLAB ``greyest`` with ``DisturbanceModel='estimate'``), for coloured or
-  process disturbances.
+  ``K`` estimated (MATLAB ``greyest`` with ``DisturbanceModel='estimate'``), for process (torque)
+  disturbances. ``K`` is parametrised by the reflection coefficients ``tanh(eta)`` of the predictor's
+  characteristic polynomial (:func:`stable_observer_gain`), so every predictor visited is stable; it
+  starts from the output-error estimate with ``K = 0``.
 
 Covariance: ``cov(theta) = sigma^2 (J^T J)^-1`` with ``sigma^2 = SSE / (N - n_theta)``, propagated to
 the physical parameters by ``p = exp(theta)`` (delta method); the initial state and ``K`` are
@@ -22,7 +24,7 @@ estimated jointly and their uncertainty is included in the parameters' marginal 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -117,6 +119,10 @@ class PEMResult:
         Starting parameters.
     n_samples : int
         N.
+    settings : PEMSettings
+        Settings used.
+    warnings : list of str
+        Doubts about a converged estimate (poor fit, poorly determined parameters).
     """
 
     x: np.ndarray
@@ -140,6 +146,7 @@ class PEMResult:
     initial: np.ndarray = field(repr=False)
     n_samples: int = 0
     settings: PEMSettings = field(default_factory=PEMSettings)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def params(self) -> dict[str, float]:
@@ -176,6 +183,7 @@ class PEMResult:
             "message": self.message,
             "nfev": self.nfev,
             "njev": self.njev,
+            "warnings": list(self.warnings),
         }
 
     def report(self) -> str:
@@ -194,14 +202,67 @@ class PEMResult:
         lines.append(f"residual whiteness p = {a.whiteness_p_value:.3g} ({'white' if a.white else 'NOT white'}), "
                      f"input independence p = {a.independence_p_value:.3g} "
                      f"({'independent' if a.independent else 'NOT independent'}) at alpha = {a.alpha}")
+        lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def step_up(reflection) -> list:
+    """Monic polynomial ``[1, a_1, ..., a_n]`` from reflection coefficients (Levinson step-up).
+
+    All roots lie strictly inside the unit circle exactly when every ``|k_m| < 1``
+    (Schur-Cohn), so ``k = tanh(eta)`` parametrises every stable monic polynomial.
+    """
+    a = [1]
+    for m in range(reflection.numel() if hasattr(reflection, "numel") else len(reflection)):
+        k = reflection[m]
+        a = [a[j] + k * a[m + 1 - j] if 0 < j <= m else a[j] for j in range(m + 1)] + [k]
+        a[0] = 1
+    return a
+
+
+def step_down(a) -> np.ndarray:
+    """Inverse of :func:`step_up` for a numeric monic polynomial with roots inside the unit circle."""
+    a = [float(v) for v in a]
+    reflection = []
+    while len(a) > 1:
+        k = a[-1]
+        if abs(k) >= 1:
+            raise InputError("step_down: the polynomial has roots on or outside the unit circle")
+        m = len(a) - 1
+        reflection.append(k)
+        a = [1.0] + [(a[j] - k * a[m - j]) / (1 - k * k) for j in range(1, m)]
+    return np.array(reflection[::-1])
+
+
+def stable_observer_gain(phi, c_row, reflection):
+    """Innovation gain ``K`` placing the eigenvalues of ``Phi - K C`` at the roots of ``step_up(reflection)``.
+
+    Ackermann's formula ``K = p(Phi) O^-1 e_n`` with ``O`` the observability matrix. Estimating the
+    reflection coefficients instead of ``K`` keeps every predictor the optimiser visits stable; an
+    unconstrained ``K`` drifts to unstable predictors that over-fit finite records.
+    """
+    nx = phi.shape[0]
+    a = step_up(reflection)
+    rows = [c_row]
+    for _ in range(nx - 1):
+        rows.append(rows[-1] @ phi)
+    observability = ca.vertcat(*rows)
+    power = ca.SX.eye(nx)
+    polynomial = a[nx] * ca.SX.eye(nx)
+    for j in range(nx - 1, -1, -1):
+        power = power @ phi
+        polynomial = polynomial + a[j] * power
+    e_n = ca.DM.zeros(nx, 1)
+    e_n[nx - 1] = 1
+    return polynomial @ ca.solve(observability, e_n)
 
 
 @lru_cache(maxsize=16)
 def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_model: str, estimate_x0: bool):
     """Compiled ``(z, u, y) -> (e, de/dz, y_sim)`` over a record of ``n`` samples.
 
-    ``z = [log p, x0 (if estimated), K (if innovations)]``. The predictor matrices
+    ``z = [log p, x0 (if estimated), eta (if innovations)]``; the innovation gain ``K`` is the output
+    ``K`` (see :func:`stable_observer_gain`). The predictor matrices
     ``m(z) = (Phi, Gamma, C, D, K)`` and their Jacobian ``dm/dz`` are evaluated once; each sample then
     propagates the state and its sensitivity ``S = dx/dz`` with the step's exact partial derivatives,
     ``S+ = (d step/dx) S + (d step/dm) dm/dz``. Written this way the generated C is a loop whose size
@@ -212,12 +273,13 @@ def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_mo
     nx, n_p = model.nx, model.np
     log_p = ca.SX.sym("log_p", n_p)
     x0 = ca.SX.sym("x0", nx) if estimate_x0 else ca.SX.zeros(nx)
-    gain = ca.SX.sym("K", nx) if noise_model == "innovations" else ca.SX.zeros(nx)
-    z = ca.vertcat(*([log_p] + ([x0] if estimate_x0 else []) + ([gain] if noise_model == "innovations" else [])))
+    eta = ca.SX.sym("eta", nx) if noise_model == "innovations" else None
+    z = ca.vertcat(*([log_p] + ([x0] if estimate_x0 else []) + ([eta] if eta is not None else [])))
     nz = z.numel()
     p = ca.exp(log_p)
     phi, gamma = zoh_matrices(model, Ts)(p)
     _, _, c_row, d_row = model.matrices(p)
+    gain = ca.SX.zeros(nx) if eta is None else stable_observer_gain(phi, c_row, ca.tanh(eta))
     mats = ca.vertcat(ca.vec(phi), ca.vec(gamma), ca.vec(c_row), ca.vec(d_row), gain, x0)
     setup = ca.Function("setup", [z], [mats, ca.jacobian(mats, z)])
 
@@ -259,8 +321,9 @@ def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_mo
         ca.vertcat(x0_m, ca.vec(S0)), x0_m, u_chunks, y_chunks, mats_m, ca.vec(dmats_m))
     out = ca.reshape(out, 2 + nz, n_chunks * CHUNK)[:, :n]  # rows: e, de/dz, y_hat
     y_sim = ca.reshape(y_sim, 1, n_chunks * CHUNK)[:, :n]
-    return ca.Function("pem_residuals", [zm, um, ym], [out[0, :].T, out[1:1 + nz, :].T, y_sim],
-                       ["z", "u", "y"], ["e", "jac", "y_sim"])
+    gain_m = ca.Function("gain", [z], [gain])(zm)
+    return ca.Function("pem_residuals", [zm, um, ym], [out[0, :].T, out[1:1 + nz, :].T, y_sim, gain_m],
+                       ["z", "u", "y"], ["e", "jac", "y_sim", "K"])
 
 
 CHUNK = 500
@@ -326,14 +389,27 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
         raise InputError(f"initial {bad} must be a finite positive number")
     n_extra = (model.nx if settings.initial_state == "estimate" else 0) + (model.nx if settings.noise_model == "innovations" else 0)
     validate_record(data, model.np + n_extra)
-    fun = _residual_function(model, float(data.Ts), data.n_samples, settings.noise_model,
-                             settings.initial_state == "estimate")
-    u, y = data.u[None, :], data.y[None, :]
-    z0 = np.concatenate([np.log(p0), np.zeros(n_extra)])
-    if settings.initial_state == "estimate":
+    estimate_x0 = settings.initial_state == "estimate"
+    z0 = np.log(p0)
+    if estimate_x0:
+        x0_guess = np.zeros(model.nx)
         if model.state_names[0] == model.output_names[0]:
-            z0[model.np] = data.y[0]  # the output is the first state: start from the first sample
+            x0_guess[0] = data.y[0]  # the output is the first state: start from the first sample
+        z0 = np.concatenate([z0, x0_guess])
+    if settings.noise_model == "innovations":
+        # Two stages, as is usual for innovations models: the output-error fit, then K from K = 0.
+        # K = 0 puts the predictor's poles at the plant's, so eta starts at their reflection coefficients.
+        first = pem(model, data, p0, replace(settings, noise_model="output-error"))
+        phi = np.array(zoh_matrices(model, float(data.Ts))(first.x)[0])
+        reflection = np.clip(step_down(np.real(np.poly(np.linalg.eigvals(phi)))), -0.999999, 0.999999)
+        z0 = np.concatenate([np.log(first.x), first.x0 if estimate_x0 else [], np.arctanh(reflection)])
+    fun = _residual_function(model, float(data.Ts), data.n_samples, settings.noise_model, estimate_x0)
+    solution = _least_squares(fun, z0, data, settings)
+    return _result(model, data, settings, fun, solution, p0)
 
+
+def _least_squares(fun, z0, data, settings):
+    u, y = data.u[None, :], data.y[None, :]
     last = {}
 
     def evaluated(z):  # least_squares asks for residuals and Jacobian at the same points: evaluate once
@@ -343,49 +419,76 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
             last[key] = evaluate(fun, z, u, y)
         return last[key]
 
-    def residuals(z):
-        return evaluated(z)[0].ravel()
+    return least_squares(lambda z: evaluated(z)[0].ravel(), z0, jac=lambda z: evaluated(z)[1], method="lm",
+                         x_scale="jac", ftol=settings.tol, xtol=settings.tol, gtol=settings.tol,
+                         max_nfev=settings.max_nfev)
 
-    def jacobian(z):
-        return evaluated(z)[1]
 
-    solution = least_squares(residuals, z0, jac=jacobian, method="lm", x_scale="jac",
-                             ftol=settings.tol, xtol=settings.tol, gtol=settings.tol, max_nfev=settings.max_nfev)
-    return _result(model, data, settings, fun, solution, p0)
+BOUNDARY = 1 - 1e-6  # |reflection coefficient| beyond which the innovations predictor is degenerate
+RANK_TOLERANCE = 1e-9  # smallest singular value of the scaled Jacobian, relative to the largest
+
+
+def _covariance(jac: np.ndarray, sigma2: float) -> tuple[np.ndarray, float]:
+    """``sigma^2 (J^T J)^-1`` through the SVD of the column-scaled ``J``, and its rank measure.
+
+    Returns the covariance (NaN when ``J`` is numerically rank deficient) and the ratio of the
+    smallest to the largest singular value of the scaled Jacobian.
+    """
+    scale = np.linalg.norm(jac, axis=0)
+    scale[scale == 0] = 1.0
+    _, singular, vt = np.linalg.svd(jac / scale, full_matrices=False)
+    ratio = float(singular[-1] / singular[0]) if singular[0] > 0 else 0.0
+    if ratio < RANK_TOLERANCE:
+        return np.full((jac.shape[1],) * 2, np.nan), ratio
+    inverse = (vt.T / singular**2) @ vt
+    return sigma2 * inverse / np.outer(scale, scale), ratio
 
 
 def _result(model, data, settings, fun, solution, p0) -> PEMResult:
     n, n_z = data.n_samples, solution.x.size
-    e, jac, y_sim = evaluate(fun, solution.x, data.u[None, :], data.y[None, :])
+    e, jac, y_sim, gain = evaluate(fun, solution.x, data.u[None, :], data.y[None, :])
     e = e.ravel()
     sse = float(e @ e)
     sigma2 = sse / max(n - n_z, 1)
     p = np.exp(solution.x[: model.np])
     message = solution.message
-    try:
-        cov_z = sigma2 * np.linalg.inv(jac.T @ jac)
-        cov_p = cov_z[: model.np, : model.np] * np.outer(p, p)
-        std = np.sqrt(np.diag(cov_p))
-        covariance_ok = bool(np.all(np.isfinite(std)))
-    except np.linalg.LinAlgError:
-        cov_p = np.full((model.np, model.np), np.nan)
-        std = np.full(model.np, np.nan)
-        covariance_ok = False
-    if not covariance_ok:
-        message += "; the Jacobian is rank deficient: the parameters are not identifiable from these data"
-    success = bool(solution.success and covariance_ok and np.all(np.isfinite(p)))
+    cov_z, rank_ratio = _covariance(jac, sigma2)
+    cov_p = cov_z[: model.np, : model.np] * np.outer(p, p)
+    std = np.sqrt(np.diag(cov_p))
+    trusted = bool(np.all(np.isfinite(std)))
+    if not trusted:
+        message += (f"; the Jacobian is numerically rank deficient (singular value ratio {rank_ratio:.1e}): "
+                    "the parameters are not identifiable from these data")
     offset = model.np
     x0 = np.zeros(model.nx)
     if settings.initial_state == "estimate":
         x0 = solution.x[offset: offset + model.nx]
         offset += model.nx
-    gain = solution.x[offset: offset + model.nx] if settings.noise_model == "innovations" else None
+    gain = gain.ravel() if settings.noise_model == "innovations" else None
+    if gain is not None:
+        reflection = np.tanh(solution.x[-model.nx:])
+        if np.max(np.abs(reflection)) > BOUNDARY:
+            trusted = False
+            message = solution.message + (f"; the innovations predictor went to the stability boundary (largest |reflection "
+                        f"coefficient| {np.max(np.abs(reflection)):.7f}): the data show no disturbance a noise model "
+                        "can describe beyond white output noise (predictor poles pile up on the unit circle "
+                        "next to the plant's slow pole); use noise_model='output-error'")
+    success = bool(solution.success and trusted and np.all(np.isfinite(p)))
+    warnings = []
+    fit = fit_percent(data.y, y_sim.ravel())
+    if success and fit < 80:
+        warnings.append(f"the simulated fit is only {fit:.1f} %: a local minimum or a structure that does not "
+                        "match the rig; try other starts (--initial) or richer excitation")
+    if success:
+        poorly = [n for n, v, sd in zip(model.param_names, p, std) if sd > 0.5 * v]
+        if poorly:
+            warnings.append(f"{', '.join(poorly)} poorly determined (std above 50 % of the estimate)")
     y_pred = data.y - e
     return PEMResult(
         x=p, std=std, cov=cov_p, names=model.param_names, units=model.param_units, x0=np.array(x0), K=gain,
         fun=sse / (2 * n), sigma2=sigma2, success=success, status=int(solution.status), message=message,
         nfev=int(solution.nfev), njev=int(solution.njev or 0),
-        fit_simulation=fit_percent(data.y, y_sim.ravel()), fit_prediction=fit_percent(data.y, y_pred),
+        fit_simulation=fit, fit_prediction=fit_percent(data.y, y_pred), warnings=warnings,
         residuals=e, analysis=residual_analysis(e, data.u, settings.max_lag), initial=np.asarray(p0, dtype=float),
         n_samples=n, settings=settings,
     )

@@ -201,12 +201,23 @@ def test_two_mass_dc_gain_from_eq_3_4():
 # ---------------------------------------------------------------------------------------------
 
 def test_two_mass_from_transfer_function_round_trip(rng):
+    """Round trip over five decades; the error is bounded by the inversion's cancellations.
+
+    Recovering ``C1 = J1 (a2 - C2/J2)`` amplifies rounding by ``k1 = a2 J1/C1`` and
+    ``1/K1 = J1 (a1 - ...)`` by ``k2 = a1 K1 J1``; the round-trip error stays below
+    ``50 eps k1 k2`` (and below 1e-6 over these ranges).
+    """
+    eps = np.finfo(float).eps
     for _ in range(200):
         v = 10 ** rng.uniform(-4, 1, 5)  # five decades
+        J1, C1, J2, C2, K1 = v
         params = TwoMassParameters(*v)
         num, den = two_mass_transfer_function_coefficients(params)
         back = two_mass_from_transfer_function(num, 3.7 * den)  # a non-monic denominator too
-        np.testing.assert_allclose(back.vector(), v, rtol=1e-6)
+        k1, k2 = den[1] * J1 / C1, den[2] * K1 * J1
+        error = np.max(np.abs(back.vector() / v - 1))
+        assert error <= 1e-6
+        assert error <= 50 * eps * k1 * k2 + 1e-14
 
 
 def test_two_mass_from_transfer_function_round_trip_thesis_plants():

@@ -60,6 +60,13 @@ class ExperimentData:
             object.__setattr__(self, name, values)
         if not (self.t.size == self.u.size == self.y.size):
             raise InputError(f"columns t, u, y differ in length ({self.t.size}, {self.u.size}, {self.y.size})")
+        if self.r is not None:
+            r = np.asarray(self.r, dtype=float).ravel()
+            if r.size != self.t.size:
+                raise InputError(f"column r: {r.size} samples beside {self.t.size} of t, u, y")
+            if not np.all(np.isfinite(r)):
+                raise InputError(f"column r: NaN or inf at sample {int(np.flatnonzero(~np.isfinite(r))[0])}")
+            object.__setattr__(self, "r", r)
         require_positive("Ts", self.Ts, "s")
 
     @property
@@ -68,8 +75,16 @@ class ExperimentData:
         return self.t.size
 
     def split(self, fraction: float) -> tuple["ExperimentData", "ExperimentData"]:
-        """Estimation and validation parts: the first ``fraction`` of the record and the rest."""
-        k = int(round(fraction * self.n_samples))
+        """Estimation and validation parts: the first ``fraction`` of the record and the rest.
+
+        Raises
+        ------
+        InputError
+            Unless both parts get at least one sample.
+        """
+        k = int(round(fraction * self.n_samples)) if 0 < fraction < 1 else 0
+        if not 0 < k < self.n_samples:
+            raise InputError(f"fraction must leave samples in both parts (0 < fraction < 1), got {fraction!r}")
         part = lambda s: ExperimentData(self.t[s] - self.t[s][0], self.u[s], self.y[s], self.Ts,
                                         None if self.r is None else self.r[s], dict(self.meta))
         return part(slice(0, k)), part(slice(k, None))

@@ -276,7 +276,7 @@ def two_mass_transfer_function_coefficients(params: TwoMassParameters) -> tuple[
     return num, den
 
 
-def two_mass_from_transfer_function(num, den) -> TwoMassParameters:
+def two_mass_from_transfer_function(num, den, lenient: bool = False) -> TwoMassParameters:
     """Physical parameters from a continuous transfer function of the form of eq. 3.4.
 
     Inverts eq. 3.4: ``b2 = 1/J1``, ``b1/b2 = C2/J2``, ``b0/b2 = 1/(K1 J2)``,
@@ -289,6 +289,10 @@ def two_mass_from_transfer_function(num, den) -> TwoMassParameters:
         ``[b2, b1, b0]``, numerator, highest power first.
     den : array_like
         ``[1, a2, a1, a0]``, monic denominator.
+    lenient : bool, default False
+        For initial guesses from noisy fits: when the damping constants come out non-positive (they
+        are the weakly determined part), replace them by the total damping ``C1 + C2 = a0 K1 J1 J2``
+        split in proportion to the inertias.
 
     Raises
     ------
@@ -306,4 +310,8 @@ def two_mass_from_transfer_function(num, den) -> TwoMassParameters:
     K1 = 1.0 / inv_K1
     J2 = 1.0 / (K1 * r_k)
     C2 = r_c2 * J2
+    if lenient and (C1 <= 0 or C2 <= 0) and min(J1, J2, K1) > 0:
+        total = den[3] / den[0] * K1 * J1 * J2
+        if total > 0:
+            C1, C2 = total * J1 / (J1 + J2), total * J2 / (J1 + J2)
     return TwoMassParameters(J1=J1, C1=C1, J2=J2, C2=C2, K1=K1)
