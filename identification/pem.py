@@ -259,7 +259,7 @@ def stable_observer_gain(phi, c_row, reflection):
 
 @lru_cache(maxsize=16)
 def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_model: str, estimate_x0: bool):
-    """Compiled ``(z, u, y) -> (e, de/dz, y_sim)`` over a record of ``n`` samples.
+    """Compiled ``(z, u, y) -> (e, de/dz, y_sim, K)`` over a record of ``n`` samples.
 
     ``z = [log p, x0 (if estimated), eta (if innovations)]``; the innovation gain ``K`` is the output
     ``K`` (see :func:`stable_observer_gain`). The predictor matrices
@@ -381,6 +381,9 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
     whose parameters span four decades (1e-3 kg m^2 inertias beside a 0.8 rad/(N m) compliance).
     """
     settings = settings or PEMSettings()
+    if model.nu != 1 or model.ny != 1:
+        raise InputError(f"model: pem handles single-input single-output models; {model.name} has "
+                         f"{model.nu} inputs and {model.ny} outputs")
     p0 = initial.vector() if hasattr(initial, "vector") else np.asarray(initial, dtype=float).ravel()
     if p0.size != model.np:
         raise InputError(f"initial: {model.name} has {model.np} parameters, got {p0.size}")
