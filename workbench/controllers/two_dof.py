@@ -19,6 +19,7 @@ delay applies it one sample later (the thesis assumes none).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -63,6 +64,7 @@ class TwoDOFSettings:
         return 4 + int(self.phase_lead) + int(self.computation_delay)
 
 
+@lru_cache(maxsize=None)
 def reference_step(settings: TwoDOFSettings) -> ca.Function:
     """Input generator and reference model, ``(x_m, u_m) -> (x_m_next, u_M)`` (eq. 3.5, 3.11).
 
@@ -77,6 +79,7 @@ def reference_step(settings: TwoDOFSettings) -> ca.Function:
     return ca.Function("reference", [xm, um], [xm_next, u_M], ["x_m", "u_m"], ["x_m_next", "u_M"])
 
 
+@lru_cache(maxsize=None)
 def two_dof_step(settings: TwoDOFSettings) -> ca.Function:
     """One controller sample ``(xc, r, y, k) -> (xc_next, u)`` with ``k = [KP, KI, Kx1, Kx2, Kx3, KuM]``.
 
@@ -102,6 +105,7 @@ def two_dof_step(settings: TwoDOFSettings) -> ca.Function:
     return ca.Function("two_dof", [xc, r, y, k], [ca.vertcat(*nxt), applied], ["xc", "r", "y", "q"], ["xc_next", "u"])
 
 
+@lru_cache(maxsize=None)
 def feedback_step(settings: TwoDOFSettings) -> ca.Function:
     """The loop ``T_o`` sees (eq. 3.32): ``u = w - C_y(delta) y`` through the same lead and delay.
 
