@@ -10,8 +10,10 @@ gaussian_plus_steps(rng, 150, 0.01, 0.02, 0.03, 3.0))`` with ``rng = default_rng
 Ours: ``pem(two_mass_model(), data, two_mass_initial_guess(data.y, data.u, 0.01))``, timed with the
 initial guess and without it; the first call in the process (symbolic build, and gcc when the
 library is not in the cache; ``--cold-cache`` forces that) is reported apart from the steady state.
-Also timed: pem's solver alone (the same ``least_squares`` call pem makes, without the covariance
-and residual tests that pem adds), with a count of residual and Jacobian evaluations.
+Also timed: pem's solver alone (``identification.pem._least_squares``, the ``least_squares`` call
+pem makes, without the covariance and residual tests that pem adds), with a count of the
+evaluations of pem's residual Function (each gives residuals and Jacobian; pem memoises them per
+point and calls the Function through ``workbench.compile.evaluate``).
 
 Baselines, all ``least_squares(method='lm', jac='2-point', x_scale='jac')`` from the same start
 ``z0 = [log p0, x0]`` (``x0 = [y[0], 0, 0]``, estimated jointly, as pem does), with pem's
@@ -24,6 +26,8 @@ tolerances (``ftol = xtol = gtol = 1e-12``) and ``max_nfev = 10000``:
 * B3: residual from the compiled experiment rollout ``_compiled_experiment(..., 'zoh', 8)``
   (compiled simulation, no sensitivities): separates the exact-Jacobian gain from the
   compiled-simulation gain;
+
+B2 and B3 call their Functions through ``workbench.compile.evaluate``, as pem and ``simulate()`` do.
 * B4 (information): plain scipy done with vectorised filters: expm ZOH, ``ss2tf`` +
   ``scipy.signal.lfilter`` for the forced response, modal sum for the free response from ``x0``.
 
@@ -37,29 +41,18 @@ Exit code 0 unless ``--strict`` is given and a target fails.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
+from _common import make_parser, parse_args
 
-def _parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repeats; B1 runs once (a smoke run, ~20 s)")
-    parser.add_argument("--strict", action="store_true", help="exit 1 when a target fails")
-    parser.add_argument("--repeats", type=int, default=None, help="timed runs of pem (default 7, quick 3)")
-    parser.add_argument("--baseline-repeats", type=int, default=None, help="timed runs of each baseline (default 3, quick 1)")
-    parser.add_argument("--seed", type=int, default=2026, help="seed of the virtual rig (input and noise)")
-    parser.add_argument("--cold-cache", action="store_true",
-                        help="use a fresh temporary WORKBENCH_CACHE, so the first call includes gcc")
-    parser.add_argument("--blas-threads", type=int, default=None,
-                        help="set OPENBLAS/OMP/MKL_NUM_THREADS before numpy loads (default: leave the environment)")
-    return parser.parse_args(argv)
-
-
-ARGS = _parse_args()
-if ARGS.blas_threads is not None:  # must happen before numpy is imported
-    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[_var] = str(ARGS.blas_threads)
+_PARSER = make_parser(__doc__, quick_help="fewer repeats; B1 runs once (a smoke run, ~20 s)",
+                      repeats_help="timed runs of pem (default 7, quick 3)",
+                      seed_help="seed of the virtual rig (input and noise)")
+_PARSER.add_argument("--baseline-repeats", type=int, default=None, help="timed runs of each baseline (default 3, quick 1)")
+_PARSER.add_argument("--cold-cache", action="store_true",
+                     help="use a fresh temporary WORKBENCH_CACHE, so the first call includes gcc")
+ARGS = parse_args(_PARSER)  # sets the BLAS threads: before numpy is imported
 _TMP_CACHE = None
 if ARGS.cold_cache:
     import tempfile
@@ -68,25 +61,21 @@ if ARGS.cold_cache:
     os.environ["WORKBENCH_CACHE"] = _TMP_CACHE.name
 
 import datetime  # noqa: E402
-import gc  # noqa: E402
-import platform  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
+from unittest import mock  # noqa: E402
 
-import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy  # noqa: E402
-import scipy.linalg as sl  # noqa: E402
 import scipy.signal as ss  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
+from _common import (ONCE, assert_same_plant, buffer_kernel, expm_zoh, library_files, machine_line, measure,  # noqa: E402
+                     scipy_matrices)
 from identification import pem as pem_module  # noqa: E402
 from identification.linear import two_mass_initial_guess  # noqa: E402
 from identification.pem import PEMSettings, pem  # noqa: E402
 from workbench import simulation  # noqa: E402
-from workbench.compile import cache_dir, compiler  # noqa: E402
+from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.experiment import SensorSettings, VirtualECP205  # noqa: E402
-from workbench.plants.torsional import THESIS_RATIO_1_1, numeric_matrices, two_mass_model  # noqa: E402
+from workbench.plants.torsional import THESIS_RATIO_1_1, two_mass_model  # noqa: E402
 from workbench.signals import gaussian_plus_steps  # noqa: E402
 
 TS = 0.01
@@ -96,76 +85,20 @@ COST_RTOL = 1e-6  # "reaching the same cost": relative difference of SSE/(2N) be
 MAX_NFEV = 10000
 
 
-# --------------------------------------------------------------------------------------------
-# helpers
-# --------------------------------------------------------------------------------------------
-
-def timed_runs(fn, runs: int):
-    """``runs`` timed calls (after the caller's warm-up); returns (median, min, last result)."""
-    times, out = [], None
-    gc.collect()
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), min(times), out
-
-
-def median_time(fn, runs: int) -> float:
-    fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
-def library_files() -> set[str]:
-    folder = cache_dir()
-    return {p.name for p in folder.glob("*.so")} if folder.exists() else set()
-
-
-def machine_line() -> str:
-    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
-    blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
-    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, load avg {load}; python "
-            f"{platform.python_version()}, casadi {ca.__version__}, numpy {np.__version__}, scipy {scipy.__version__}; "
-            f"OPENBLAS_NUM_THREADS={blas}; cc={compiler()}")
-
-
 class Counted:
     """Wrap a callable and count its calls."""
 
     def __init__(self, fn):
         self.fn, self.calls = fn, 0
 
-    def __call__(self, z):
+    def __call__(self, *args):
         self.calls += 1
-        return self.fn(z)
+        return self.fn(*args)
 
 
 # --------------------------------------------------------------------------------------------
 # plain scipy residuals (what a scipy-only user would write)
 # --------------------------------------------------------------------------------------------
-
-def scipy_matrices(params):
-    """A, B, C, D of the two-mass plant written out in numpy (thesis eq. 3.1-3.2)."""
-    J1, C1, J2, C2, K1 = params
-    A = np.array([[-C1 / J1, -1 / J1, 0.0], [1 / K1, 0.0, -1 / K1], [0.0, 1 / J2, -C2 / J2]])
-    B = np.array([[1 / J1], [0.0], [0.0]])
-    C = np.array([[1.0, 0.0, 0.0]])
-    D = np.zeros((1, 1))
-    return A, B, C, D
-
-
-def expm_zoh(A, B, Ts):
-    n, m = B.shape
-    block = np.zeros((n + m, n + m))
-    block[:n, :n], block[:n, n:] = A * Ts, B * Ts
-    E = sl.expm(block)
-    return E[:n, :n], E[:n, n:]
-
 
 def residual_dlsim(data):
     """B1: ``z = [log p, x0] -> y - y_sim`` with expm ZOH and ``scipy.signal.dlsim``."""
@@ -219,26 +152,18 @@ def main() -> int:
     print()
 
     model = two_mass_model()
-    np.testing.assert_array_equal(  # the scipy baselines must fit the same plant
-        np.hstack([M.ravel() for M in scipy_matrices(THESIS_RATIO_1_1.vector())]),
-        np.hstack([M.ravel() for M in numeric_matrices(model, THESIS_RATIO_1_1)]))
+    assert_same_plant(model, THESIS_RATIO_1_1.vector())  # the scipy baselines must fit the same plant
     assert model.state_names[0] == model.output_names[0]  # pem then starts x0[0] at y[0]
 
     rng = np.random.default_rng(ARGS.seed)
-    t0 = time.perf_counter()
-    data = VirtualECP205(THESIS_RATIO_1_1, rng, sensor=SensorSettings(0.02, None)).run(
-        gaussian_plus_steps(rng, 150, TS, 0.02, 0.03, 3.0))
-    t_data = time.perf_counter() - t0
+    t_data, _, _, data = measure(lambda: VirtualECP205(THESIS_RATIO_1_1, rng, sensor=SensorSettings(0.02, None)).run(
+        gaussian_plus_steps(rng, 150, TS, 0.02, 0.03, 3.0)), **ONCE)
     n = data.n_samples
 
     # ---- first call (one-off costs) -------------------------------------------------------------
     before = library_files()
-    t0 = time.perf_counter()
-    guess = two_mass_initial_guess(data.y, data.u, TS)
-    t_guess_first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    first = pem(two_mass_model(), data, guess)
-    t_pem_first = time.perf_counter() - t0
+    t_guess_first, _, _, guess = measure(lambda: two_mass_initial_guess(data.y, data.u, TS), **ONCE)
+    t_pem_first, _, _, first = measure(lambda: pem(two_mass_model(), data, guess), **ONCE)
     gcc_ran = bool(library_files() - before)
 
     # ---- steady state -------------------------------------------------------------------------
@@ -249,53 +174,51 @@ def main() -> int:
     def ours_pem():
         return pem(two_mass_model(), data, guess)
 
-    full_med, full_min, _ = timed_runs(ours_full, runs)
-    pem_med, pem_min, ours = timed_runs(ours_pem, runs)
-    guess_med, guess_min, _ = timed_runs(lambda: two_mass_initial_guess(data.y, data.u, TS), runs)
+    # the first call above warmed pem up
+    full_med, full_min, _, _ = measure(ours_full, runs, warmup=False, gc_off=False)
+    pem_med, pem_min, _, ours = measure(ours_pem, runs, warmup=False, gc_off=False)
+    guess_med, guess_min, _, _ = measure(lambda: two_mass_initial_guess(data.y, data.u, TS), runs,
+                                         warmup=False, gc_off=False)
 
-    # pem's solver alone: the least_squares call pem makes, with counters
+    # pem's solver alone: the least_squares call pem makes (memoised evaluations of the residual
+    # Function through workbench.compile.evaluate), counting the evaluations
     fun = pem_module._residual_function(model, float(TS), n, settings.noise_model, settings.initial_state == "estimate")
     u_row, y_row = data.u[None, :], data.y[None, :]
     z0 = np.concatenate([np.log(guess.vector()), np.zeros(model.nx)])
     z0[model.np] = data.y[0]
-    res_ours = lambda z: np.array(fun(z, u_row, y_row)[0]).ravel()  # noqa: E731
-    jac_ours = lambda z: np.array(fun(z, u_row, y_row)[1])  # noqa: E731
+    res_ours = lambda z: evaluate(fun, z, u_row, y_row)[0].ravel()  # noqa: E731
 
     def ours_solver():
-        r, j = Counted(res_ours), Counted(jac_ours)
-        sol = least_squares(r, z0, jac=j, method="lm", x_scale="jac", ftol=tol, xtol=tol, gtol=tol,
-                            max_nfev=settings.max_nfev)
-        return sol, r.calls, j.calls
+        counted = Counted(evaluate)
+        with mock.patch.object(pem_module, "evaluate", counted):
+            sol = pem_module._least_squares(fun, z0, data, settings)
+        return sol, counted.calls
 
-    ours_solver()
-    solver_med, solver_min, (solver_sol, solver_nres, solver_njac) = timed_runs(ours_solver, runs)
+    solver_med, solver_min, _, (solver_sol, solver_nfun) = measure(ours_solver, runs, gc_off=False)
 
     # ---- per-evaluation costs -----------------------------------------------------------------
     res_b1, res_b4 = residual_dlsim(data), residual_lfilter(data)
     sim_fun = simulation._compiled_experiment(model, float(TS), n, "zoh", 8)
+    residual_b3 = lambda z: data.y - evaluate(sim_fun, z[5:], u_row, np.exp(z[:5]))[1].ravel()  # noqa: E731
     out = fun(z0, u_row, y_row)
-    buf, evaluate = fun.buffer()
-    keep = [np.ascontiguousarray(z0), np.ascontiguousarray(data.u), np.ascontiguousarray(data.y)]
-    outs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
-    for i, a in enumerate(keep):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(outs):
-        buf.set_res(i, memoryview(a))
+    kernel = buffer_kernel(fun, z0, data.u, data.y)
     reps = 5 if quick else 21
+
+    def median_ms(fn, n_runs=reps):
+        return measure(fn, n_runs, gc_off=False).median
+
     per_eval = [
-        ("pem residual Function call (numpy in, DM out: e, de/dz, y_sim)", median_time(lambda: fun(z0, u_row, y_row), reps)),
-        ("  its compiled kernel alone (Function.buffer, zero copy)", median_time(evaluate, reps)),
-        ("  DM -> numpy of e (15000)", median_time(lambda: np.array(out[0]), reps)),
-        ("  DM -> numpy of de/dz (15000 x 8)", median_time(lambda: np.array(out[1]), reps)),
-        ("compiled rollout call + y to numpy (B3 residual)", median_time(
-            lambda: np.array(sim_fun(z0[5:], u_row, np.exp(z0[:5]))[1]), reps)),
-        ("B1 residual: expm + dlsim", median_time(lambda: res_b1(z0), 1 if quick else 3)),
-        ("B4 residual: expm + ss2tf + lfilter + modal free response", median_time(lambda: res_b4(z0), reps)),
+        ("pem residual Function through evaluate (as pem calls it)", median_ms(lambda: evaluate(fun, z0, u_row, y_row))),
+        ("  its compiled kernel alone (Function.buffer, zero copy)", median_ms(kernel)),
+        ("  ordinary call (numpy in, DM out: e, de/dz, y_sim, K)", median_ms(lambda: fun(z0, u_row, y_row))),
+        ("  DM -> numpy of e (15000)", median_ms(lambda: np.array(out[0]))),
+        ("  DM -> numpy of de/dz (15000 x 8)", median_ms(lambda: np.array(out[1]))),
+        ("compiled rollout through evaluate (B3 residual)", median_ms(lambda: residual_b3(z0))),
+        ("B1 residual: expm + dlsim", median_ms(lambda: res_b1(z0), 1 if quick else 3)),
+        ("B4 residual: expm + ss2tf + lfilter + modal free response", median_ms(lambda: res_b4(z0))),
     ]
-    _keep_alive = (buf, evaluate, keep, outs)  # the buffers must outlive the evaluator
 
     # ---- baselines ----------------------------------------------------------------------------
-    residual_b3 = lambda z: data.y - np.array(sim_fun(z[5:], u_row, np.exp(z[:5]))[1]).ravel()  # noqa: E731
     baselines = [
         ("B1", "scipy-only: expm + dlsim, FD Jacobian", res_b1, b_runs),
         ("B2", "pem's compiled residual, FD Jacobian", res_ours, max(b_runs, 3)),
@@ -306,7 +229,7 @@ def main() -> int:
     for key, label, residual, n_runs in baselines:
         if key != "B1":
             fit_baseline(residual, z0, tol)  # warm-up (B1's first run is timed: it has nothing to warm)
-        med, mn, (sol, calls) = timed_runs(lambda: fit_baseline(residual, z0, tol), n_runs)
+        med, mn, _, (sol, calls) = measure(lambda: fit_baseline(residual, z0, tol), n_runs, warmup=False, gc_off=False)
         e_own = residual(sol.x)
         cost_own = float(e_own @ e_own) / (2 * n)
         e_pem = res_ours(sol.x)
@@ -331,14 +254,15 @@ def main() -> int:
         ("ours: pem alone", pem_med, pem_min, runs, str(ours.nfev), str(ours.njev)),
         ("ours: initial guess alone", guess_med, guess_min, runs, "", ""),
         ("ours: pem's least_squares call alone (no covariance/tests)", solver_med, solver_min, runs,
-         str(solver_nres), str(solver_njac)),
+         str(solver_nfun), "(same calls)"),
     ]
     for key, (label, med, mn, n_runs, sol, calls, *_rest) in base_results.items():
         rows.append((f"{key}: {label}", med, mn, n_runs, str(calls), "(FD)"))
     for label, med, mn, n_runs, nres, njac in rows:
         print(f"  {label:<58}{med:>9.3f}{mn:>9.3f}{n_runs:>6}{nres:>16}{njac:>16}")
-    print("  evals: baselines and pem's solver counted by wrapping the callables (the baselines' include the finite-difference")
-    print("  evaluations and scipy's final Jacobian at the solution); 'pem alone' shows PEMResult.nfev/njev as scipy reports them")
+    print("  evals: baselines counted by wrapping the callables (they include the finite-difference evaluations and scipy's")
+    print("  final Jacobian at the solution); pem's solver: evaluations of its residual Function, each giving residuals and")
+    print("  Jacobian (pem memoises them per point); 'pem alone' shows PEMResult.nfev/njev as scipy reports them")
     print()
 
     print("cost per evaluation (ms, median)")

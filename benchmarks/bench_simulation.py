@@ -14,8 +14,10 @@ Baselines measured in the same run (absolute times drift on shared machines, rat
 
 Also: the 'rk4' method (8 substeps), the one-off costs (building the symbolic Function, generating
 C and compiling it with gcc into a fresh temporary cache, loading a cached library), and the time of
-the bare compiled kernel through ``casadi.Function.buffer()`` (zero-copy numpy in and out), which
-shows how much of a call is spent converting between numpy and CasADi's DM.
+the bare compiled kernel through ``casadi.Function.buffer()`` (bound once, zero-copy numpy in and
+out), which shows how much of a call is spent converting between numpy and CasADi's DM (and, for
+``simulate()``, which calls the Function through ``workbench.compile.evaluate``, in setting up a
+buffer and output arrays on every call, and in checking its arguments).
 
 Run: ``python benchmarks/bench_simulation.py [--quick] [--strict] [--blas-threads N]``.
 Exit code 0 unless ``--strict`` is given and a target fails.
@@ -23,43 +25,26 @@ Exit code 0 unless ``--strict`` is given and a target fails.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 
+from _common import make_parser, parse_args
 
-def _parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run, ~10 s)")
-    parser.add_argument("--strict", action="store_true", help="exit 1 when a target fails")
-    parser.add_argument("--repeats", type=int, default=None, help="timed runs of each fast case (default 51, quick 11)")
-    parser.add_argument("--seed", type=int, default=2026, help="seed of the input signal")
-    parser.add_argument("--blas-threads", type=int, default=None,
-                        help="set OPENBLAS/OMP/MKL_NUM_THREADS before numpy loads (default: leave the environment)")
-    return parser.parse_args(argv)
-
-
-ARGS = _parse_args()
-if ARGS.blas_threads is not None:  # must happen before numpy is imported
-    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[_var] = str(ARGS.blas_threads)
+ARGS = parse_args(make_parser(  # sets the BLAS threads: before numpy is imported
+    __doc__, quick_help="fewer repeats (a smoke run, ~10 s)",
+    repeats_help="timed runs of each fast case (default 51, quick 11)", seed_help="seed of the input signal"))
 
 import datetime  # noqa: E402
-import gc  # noqa: E402
-import platform  # noqa: E402
-import statistics  # noqa: E402
 import tempfile  # noqa: E402
-import time  # noqa: E402
 
-import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
-import scipy  # noqa: E402
-import scipy.linalg as sl  # noqa: E402
 import scipy.signal as ss  # noqa: E402
 
+from _common import (ONCE, assert_same_plant, buffer_kernel, expm_zoh, library_files, machine_line, measure,  # noqa: E402
+                     scipy_matrices)
 from workbench import simulation  # noqa: E402
-from workbench.compile import cache_dir, compiled, compiler  # noqa: E402
-from workbench.plants.torsional import THESIS_RATIO_1_1, numeric_matrices, two_mass_model  # noqa: E402
+from workbench.compile import cache_dir, compiled  # noqa: E402
+from workbench.plants.torsional import THESIS_RATIO_1_1, two_mass_model  # noqa: E402
 from workbench.signals import gaussian_plus_steps  # noqa: E402
 
 TS = 0.01
@@ -69,75 +54,8 @@ TARGET_MS = 5.0
 
 
 # --------------------------------------------------------------------------------------------
-# timing helpers
-# --------------------------------------------------------------------------------------------
-
-def measure(fn, repeats: int, budget_s: float = 3.0, min_runs: int = 3):
-    """Warm-up call, then ``repeats`` timed calls (fewer when one call is slow: ~``budget_s`` in all).
-
-    Returns ``(median_s, min_s, runs)``. The garbage collector is off while timing, as in timeit.
-    """
-    t0 = time.perf_counter()
-    fn()
-    warm = time.perf_counter() - t0
-    runs = max(min_runs, min(repeats, int(budget_s / max(warm, 1e-9))))
-    times = []
-    gc.collect()
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        for _ in range(runs):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-    finally:
-        if enabled:
-            gc.enable()
-    return statistics.median(times), min(times), runs
-
-
-def once(fn):
-    """Wall time of a single call, and its result."""
-    t0 = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, out
-
-
-def library_files() -> set[str]:
-    folder = cache_dir()
-    return {p.name for p in folder.glob("*.so")} if folder.exists() else set()
-
-
-def machine_line() -> str:
-    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
-    blas = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
-    return (f"{platform.node()} {platform.machine()}, {os.cpu_count()} CPUs, load avg {load}; python "
-            f"{platform.python_version()}, casadi {ca.__version__}, numpy {np.__version__}, scipy {scipy.__version__}; "
-            f"OPENBLAS_NUM_THREADS={blas}; cc={compiler()}")
-
-
-# --------------------------------------------------------------------------------------------
 # the cases
 # --------------------------------------------------------------------------------------------
-
-def scipy_matrices(params):
-    """A, B, C, D of the two-mass plant written out in numpy (thesis eq. 3.1-3.2)."""
-    J1, C1, J2, C2, K1 = params
-    A = np.array([[-C1 / J1, -1 / J1, 0.0], [1 / K1, 0.0, -1 / K1], [0.0, 1 / J2, -C2 / J2]])
-    B = np.array([[1 / J1], [0.0], [0.0]])
-    C = np.array([[1.0, 0.0, 0.0]])
-    D = np.zeros((1, 1))
-    return A, B, C, D
-
-
-def expm_zoh(A, B, Ts):
-    """Exact ZOH discretisation through the matrix exponential of ``[[A, B], [0, 0]] Ts``."""
-    n, m = B.shape
-    block = np.zeros((n + m, n + m))
-    block[:n, :n], block[:n, n:] = A * Ts, B * Ts
-    E = sl.expm(block)
-    return E[:n, :n], E[:n, n:]
-
 
 def dlsim_experiment(params, u, x0):
     A, B, C, D = scipy_matrices(params)
@@ -158,24 +76,6 @@ def numpy_loop_experiment(params, u, x0):
     return X, X @ c
 
 
-def buffer_kernel(fun: ca.Function, x0, u, p):
-    """Zero-copy evaluation through ``Function.buffer()``: a callable returning the (reused) output arrays."""
-    buf, evaluate = fun.buffer()
-    arrays_in = [np.ascontiguousarray(a, dtype=float).ravel(order="F") for a in (x0, u, p)]
-    arrays_out = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
-    for i, a in enumerate(arrays_in):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(arrays_out):
-        buf.set_res(i, memoryview(a))
-
-    def run():
-        evaluate()
-        return arrays_out
-
-    run.keep_alive = (buf, evaluate, arrays_in, arrays_out)  # the buffers must outlive the evaluator
-    return run
-
-
 def main() -> int:
     quick = ARGS.quick
     repeats = ARGS.repeats or (11 if quick else 51)
@@ -190,9 +90,7 @@ def main() -> int:
 
     model = two_mass_model()
     params = THESIS_RATIO_1_1.vector()
-    np.testing.assert_array_equal(  # the scipy baselines must simulate the same plant
-        np.hstack([M.ravel() for M in scipy_matrices(params)]),
-        np.hstack([M.ravel() for M in numeric_matrices(model, params)]))
+    assert_same_plant(model, params)  # the scipy baselines must simulate the same plant
     rng = np.random.default_rng(ARGS.seed)
     u_vec = gaussian_plus_steps(rng, N * TS, TS, 0.02, 0.03, 3.0)
     u_row = u_vec[None, :]
@@ -202,22 +100,22 @@ def main() -> int:
     one_off = []
     fresh = {}
     for method in ("zoh", "rk4"):
-        t_build, vm = once(lambda: simulation.experiment_function(model, TS, N, method, SUBSTEPS))
+        t_build, _, _, vm = measure(lambda: simulation.experiment_function(model, TS, N, method, SUBSTEPS), **ONCE)
         with tempfile.TemporaryDirectory(prefix="bench_sim_cache_") as tmp:
             saved = os.environ.get("WORKBENCH_CACHE")
             os.environ["WORKBENCH_CACHE"] = tmp
             try:
-                t_gcc, fun_cold = once(lambda: compiled(vm))
-                t_load, _ = once(lambda: compiled(vm))
+                t_gcc, _, _, fun_cold = measure(lambda: compiled(vm), **ONCE)
+                t_load = measure(lambda: compiled(vm), **ONCE).median
             finally:
                 if saved is None:
                     os.environ.pop("WORKBENCH_CACHE", None)
                 else:
                     os.environ["WORKBENCH_CACHE"] = saved
             gcc_ok = fun_cold is not vm
-            t_first_eval, _ = once(lambda: fun_cold(x0, u_row, params))
+            t_first_eval = measure(lambda: fun_cold(x0, u_row, params), **ONCE).median
         before = library_files()
-        t_first, fun = once(lambda: simulation._compiled_experiment(model, TS, N, method, SUBSTEPS))
+        t_first, _, _, fun = measure(lambda: simulation._compiled_experiment(model, TS, N, method, SUBSTEPS), **ONCE)
         gcc_in_cache = bool(library_files() - before)
         fresh[method] = (vm, fun)
         one_off.append((method, t_build, t_gcc if gcc_ok else float("nan"), t_load, t_first_eval, t_first, gcc_in_cache))
@@ -271,7 +169,7 @@ def main() -> int:
     print("steady state (ms)")
     print(f"  {'case':<54}{'median':>9}{'min':>9}{'runs':>6}{'/ compiled':>12}")
     for key, label, _, _ in cases:
-        med, mn, runs = results[key]
+        med, mn, runs, _ = results[key]
         print(f"  {label:<54}{1e3 * med:>9.3f}{1e3 * mn:>9.3f}{runs:>6}{med / ref:>11.2f}x")
     print()
 
@@ -289,7 +187,7 @@ def main() -> int:
           f"vs dlsim (zoh) {results['dlsim'][0] / results['c_rk4'][0]:.1f}x")
     conv = results["sim_zoh"][0] - results["k_zoh"][0]
     print(f"  simulate() spends {1e3 * conv:.2f} ms of {1e3 * results['sim_zoh'][0]:.2f} ms "
-          f"({100 * conv / results['sim_zoh'][0]:.0f} %) outside the compiled kernel (numpy <-> DM conversion, checks)")
+          f"({100 * conv / results['sim_zoh'][0]:.0f} %) outside the compiled kernel (evaluate's buffer set-up and output arrays, checks)")
     print()
 
     print("agreement of the outputs y (max abs difference, relative to max |y|)")
