@@ -24,10 +24,9 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from workbench.controllers.cgt import GAIN_NAMES
 from workbench.errors import InputError, require_positive
 from workbench.experiment import DiscreteController
-
-GAIN_NAMES = ("KP", "KI", "Kx1", "Kx2", "Kx3", "KuM")
 
 
 @dataclass(frozen=True)
