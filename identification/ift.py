@@ -12,6 +12,10 @@ obtain differently:
 * ``conventional``: ``T_o`` applied by two extra experiments on the rig, injecting ``u_m`` and the
   measured error at the controller output (filters commute with ``T_o``): three experiments per
   iteration, as the thesis counts.
+* ``identify`` (beyond the thesis): the same single experiment's closed-loop record ``(u_p, y_p)``
+  feeds a prediction-error identification of the five physical parameters (warm-started from the
+  previous iteration); ``T_o`` comes from that model and the six gains ``k`` are tuned directly
+  (``M = I``), so identification no longer rests on the rank-6 map ``k(rho)``.
 
 The update is eq. 3.48 with the diagonal ``R`` of eq. 3.50.
 """
@@ -31,7 +35,7 @@ from workbench.errors import InputError
 from workbench.experiment import DiscreteController, Experiment, ExperimentData, _closed_loop_rollout
 from workbench.plants.torsional import TwoMassParameters, two_mass_model
 
-METHODS = ("thesis", "oracle", "conventional")
+METHODS = ("thesis", "oracle", "conventional", "identify")
 PLANT_OF_RHO = (2, 4, 3, 5, 6)  # rho indices of [J1, C1, J2, C2, K1]
 
 
@@ -144,17 +148,25 @@ class Safeguards:
         Halve the step (up to 10 times) while the loop built from the new estimates is unstable.
     max_relative_step : float or None
         Trust region: largest relative change of any physical estimate per iteration.
+    backoff : bool
+        When an experiment fails on the rig (unstable loop) or ``J`` rises above ``backoff_factor``
+        times the previous one, return to the last accepted estimates with half the step size (up to
+        10 times); the rig's own behaviour guards what a wrong estimated loop cannot.
+    backoff_factor : float
+        Rise of ``J`` that counts as a failed step.
     """
 
     project_gains: bool = False
-    kp_max: float = 0.15
+    kp_max: float = float("inf")
     stability_check: bool = False
     max_relative_step: float | None = None
+    backoff: bool = False
+    backoff_factor: float = 2.0
 
     @property
     def any(self) -> bool:
         """Whether any safeguard is on."""
-        return self.project_gains or self.stability_check or self.max_relative_step is not None
+        return self.project_gains or self.stability_check or self.max_relative_step is not None or self.backoff
 
 
 @dataclass(frozen=True)
@@ -163,7 +175,7 @@ class IFTSettings:
 
     Attributes
     ----------
-    method : {'thesis', 'oracle', 'conventional'}
+    method : {'thesis', 'oracle', 'conventional', 'identify'}
         How ``T_o`` is obtained (module docstring).
     iterations : int
         Iterations (thesis: 40 for ratio 1:1, 70 for 1:3).
@@ -203,8 +215,9 @@ class IFTIteration:
     J: float
     gradient: np.ndarray
     experiments: int
-    step_halvings: int = 0
+    k: np.ndarray = None
     stable_estimate: bool = True
+    rejected: bool = False
 
 
 @dataclass
@@ -261,30 +274,46 @@ def cost(y_m, y) -> float:
 
 def output_gradient(data: ExperimentData, rho, settings: IFTSettings, rig: Experiment | None = None,
                     truth: TwoMassParameters | None = None) -> tuple[float, np.ndarray, np.ndarray, int]:
-    """Cost, its gradient (eq. 3.49) and the ``R`` diagonal (eq. 3.50) from one closed-loop record.
+    """Cost, its gradient w.r.t. ``rho`` (eq. 3.49) and the ``R`` diagonal (eq. 3.50) from one record.
 
-    Returns ``(J, dJ/drho, diag R, extra experiments used)``.
+    ``T_o`` comes from ``rho`` itself (``thesis``), the true plant (``oracle``) or two gradient
+    experiments on ``rig`` (``conventional``). Returns ``(J, dJ/drho, diag R, extra experiments)``.
     """
-    ctrl = settings.controller
-    r, y_m = regressors(data.r, data.y, ctrl)
-    e = y_m - data.y
     rho = np.asarray(rho, dtype=float)
-    k = gains(rho)
     M = np.array(gain_jacobian()(rho)) if settings.controller_gradient == "exact" else step3_M(rho)
-    extra = 0
     if settings.method == "conventional":
         if rig is None:
             raise InputError("conventional IFT needs the rig for its gradient experiments")
-        filtered = _gradient_experiments(rig, data, k, ctrl)
-        extra = 2
+        return gain_gradient(data, gains(rho), M, settings.controller, rig=rig)
+    plant = truth.vector() if settings.method == "oracle" else plant_from_rho(rho)
+    return gain_gradient(data, gains(rho), M, settings.controller, plant=plant)
+
+
+def gain_gradient(data: ExperimentData, k, M, ctrl: TwoDOFSettings, plant=None, rig: Experiment | None = None):
+    """``J``, ``dJ/dtheta``, ``diag R`` and extra experiments for parameters ``theta`` with ``dk/dtheta = M``.
+
+    ``dy/dtheta = T_o (r^T M)``: the regressor filtered by ``T_o`` of ``plant`` (noise free), or by the
+    rig through two gradient experiments when ``plant`` is None.
+    """
+    r, y_m = regressors(data.r, data.y, ctrl)
+    e = y_m - data.y
+    if plant is None:
+        filtered, extra = _gradient_experiments(rig, data, k, ctrl), 2
     else:
-        plant = truth.vector() if settings.method == "oracle" else plant_from_rho(rho)
-        filtered = loop_filter(r, plant, k, ctrl)  # T_o applied to each regressor (6 x N)
-    dy = (filtered.T @ M)  # N x 7: dy/drho = T_o (dv/drho)
-    d_ytilde = -dy
-    gradient = np.mean(e[:, None] * d_ytilde, axis=0)
-    R = np.mean(d_ytilde**2, axis=0)
+        filtered, extra = loop_filter(r, plant, k, ctrl), 0  # T_o applied to each regressor (6 x N)
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstable T-hat overflows: reported by tune
+        d_ytilde = -(filtered.T @ M)
+        gradient = np.mean(e[:, None] * d_ytilde, axis=0)
+        R = np.mean(d_ytilde**2, axis=0)
     return cost(y_m, data.y), gradient, R, extra
+
+
+def sensitivity(data: ExperimentData, rho, settings: IFTSettings, truth: TwoMassParameters | None = None):
+    """``d ytilde / d rho`` (N x 7) along a record, with ``T_o`` from ``rho`` (or the truth for 'oracle')."""
+    rho = np.asarray(rho, dtype=float)
+    r, _ = regressors(data.r, data.y, settings.controller)
+    plant = truth.vector() if truth is not None else plant_from_rho(rho)
+    return -(loop_filter(r, plant, gains(rho), settings.controller).T @ np.array(gain_jacobian()(rho)))
 
 
 def _gradient_experiments(rig: Experiment, data: ExperimentData, k, ctrl: TwoDOFSettings) -> np.ndarray:
@@ -306,11 +335,32 @@ def _gradient_experiments(rig: Experiment, data: ExperimentData, k, ctrl: TwoDOF
 
 
 def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParameters | None = None,
-         progress=None) -> IFTResult:
+         progress=None, on_experiment=None) -> IFTResult:
     """Run IFT on ``rig`` from the estimates ``rho0`` with the command ``u_m`` (thesis Steps 1-4).
 
-    A run whose measured cost becomes non-finite, or grows above 1e6 times the first, stops and
-    reports its best iterate.
+    Parameters
+    ----------
+    rig : Experiment
+        The virtual ECP 205 or a real rig.
+    rho0 : array_like
+        Initial estimates, ordered as :data:`RHO_NAMES` (Step 1).
+    u_m : array_like
+        Command of every experiment (rad/s).
+    settings : IFTSettings
+        Method, iterations, step size, safeguards.
+    truth : TwoMassParameters, optional
+        The true plant, for the ``oracle`` method.
+    progress : callable, optional
+        ``progress(iteration, J, rho)`` after each update.
+    on_experiment : callable, optional
+        ``on_experiment(iteration, data)`` with each iteration's main experiment.
+
+    Returns
+    -------
+    IFTResult
+        A run whose measured cost becomes non-finite or grows above 1e6 times the first, whose
+        physical estimates leave the positive range, or whose loop goes unstable on the rig stops
+        and reports its best iterate.
     """
     rho = np.asarray(rho0, dtype=float).copy()
     if rho.size != 7:
@@ -318,31 +368,117 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
     if settings.method == "oracle" and truth is None:
         raise InputError("the oracle method needs the true plant (truth=...)")
     ctrl = settings.controller
-    guard = settings.safeguards
+    k = gains(rho)
     history, experiments, status = [], 0, "completed"
     first = last = None
+    gamma = settings.step_size
+    guard = settings.safeguards
+    good = None  # (rho, k, step direction) of the last accepted iteration, for the back-off
+    backoffs = 0
     for iteration in range(settings.iterations):
-        data = rig.run_controller(two_dof_controller(gains(rho), ctrl), u_m)
+        failure, data, J = None, None, float("nan")
+        try:
+            data = rig.run_controller(two_dof_controller(k, ctrl), u_m)
+        except InputError:  # the rig returned NaN or inf
+            failure = "the closed loop on the rig went unstable"
         experiments += 1
-        first = first or data
-        last = data
-        J, grad, R, extra = output_gradient(data, rho, settings, rig, truth)
-        experiments += extra
-        if not np.isfinite(J) or (history and J > 1e6 * history[0].J):
-            status = f"diverged at iteration {iteration}: J = {J:.3g}"
-            history.append(IFTIteration(rho.copy(), float(J), grad, experiments, stable_estimate=False))
+        if data is not None:
+            first = first or data
+            last = data
+            if on_experiment:
+                on_experiment(iteration, data)
+            if settings.method == "identify":
+                rho[2:] = _identify_plant(data, rho)
+                J, grad, R, extra = gain_gradient(data, k, np.eye(6), ctrl, plant=plant_from_rho(rho))
+            else:
+                J, grad, R, extra = output_gradient(data, rho, settings, rig, truth)
+            experiments += extra
+            failure = _failure(rho, J, grad, R, history)
+            if failure is None and guard.backoff and good is not None and J > guard.backoff_factor * history[-1].J:
+                failure = f"J rose from {history[-1].J:.3g} to {J:.3g}"
+        if failure is not None:
+            history.append(IFTIteration(rho.copy(), float(J), np.full(rho.size, np.nan), experiments, k=k.copy(),
+                                        stable_estimate=False, rejected=True))
+            if guard.backoff and good is not None and backoffs < 10:
+                # Back off: return to the last accepted estimates with half the step.
+                backoffs += 1
+                gamma /= 2
+                rho, k = _update(good[0], good[1], gamma * good[2], settings, ctrl)
+                continue
+            status = f"diverged at iteration {iteration}: {failure}"
             break
-        step = settings.step_size * grad / np.where(R > 0, R, 1.0)
-        new, halvings = _apply_step(rho, step, guard, ctrl)
-        history.append(IFTIteration(rho.copy(), J, grad, experiments, halvings,
-                                    loop_is_stable(plant_from_rho(rho), gains(rho), ctrl)))
+        history.append(IFTIteration(rho.copy(), J, grad, experiments, k=k.copy(),
+                                    stable_estimate=loop_is_stable(plant_from_rho(rho), k, ctrl)))
+        direction = grad / np.where(R > 0, R, 1.0)
+        good = (rho.copy(), k.copy(), direction)
+        rho, k = _update(rho, k, gamma * direction, settings, ctrl)
         if progress:
             progress(iteration, J, rho)
-        rho = new
-    finite = [h for h in history if np.isfinite(h.J)]
-    best = min(finite, key=lambda h: h.J) if finite else history[-1]
+    accepted = [h for h in history if not h.rejected and np.isfinite(h.J)]
+    if not accepted:
+        raise InputError(f"the initial controller failed on the rig ({status}): start from a stabilising controller")
+    best = min(accepted, key=lambda h: h.J)
     return IFTResult(history=history, rho=rho, best=best, experiments=experiments, status=status,
                      settings=settings, first_data=first, last_data=last)
+
+
+def _failure(rho, J, grad, R, history) -> str | None:
+    """Why an iteration cannot be used, or None."""
+    negative = [n for n, v in zip(RHO_NAMES[2:], rho[2:]) if not v > 0]
+    if negative:
+        return f"physical estimate(s) {', '.join(negative)} left the positive range"
+    if not np.isfinite(J) or (history and J > 1e6 * history[0].J):
+        return f"J = {J:.3g}"
+    if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(R))):
+        return "the gradient is not finite (the loop through which it is filtered is unstable)"
+    return None
+
+
+def _update(rho, k, step, settings: IFTSettings, ctrl: TwoDOFSettings):
+    """New ``(rho, k)`` after a step: on the gains for 'identify', on ``rho`` otherwise."""
+    rho = np.array(rho, dtype=float)
+    if settings.method == "identify":
+        k = _safe_gain_step(np.asarray(k, dtype=float), step, plant_from_rho(rho), ctrl)
+        rho[:2] = k[:2]
+        return rho, k
+    rho, _ = _apply_step(rho, step, settings.safeguards, ctrl)
+    return rho, gains(rho)
+
+
+def _identify_plant(data: ExperimentData, rho) -> np.ndarray:
+    """Physical estimates (rho order) from one closed-loop record.
+
+    Two starts, the previous estimates and the record's own ARX/Steiglitz-McBride guess; the lower
+    converged cost wins (:func:`identification.two_mass.identify_two_mass`).
+
+    Output-error PEM is consistent in closed loop here because the disturbance is white output noise,
+    so ``H = 1`` is the true noise model (the direct method). A failed fit keeps the old estimates.
+    """
+    from identification.pem import PEMSettings
+    from identification.two_mass import identify_two_mass
+
+    previous = dict(zip(TwoMassParameters.names, plant_from_rho(rho)))
+    try:
+        result, _ = identify_two_mass(ExperimentData(data.t, data.u, data.y, data.Ts), previous,
+                                      PEMSettings(max_nfev=50))
+    except InputError:
+        return np.asarray(rho, dtype=float)[2:]
+    if not result.success:
+        return np.asarray(rho, dtype=float)[2:]
+    J1, C1, J2, C2, K1 = result.x
+    return np.array([J1, J2, C1, C2, K1])
+
+
+def _safe_gain_step(k, step, plant, ctrl: TwoDOFSettings) -> np.ndarray:
+    """``k - step`` with ``KP, KI >= 0``, halved (up to 10 times) while the loop with the identified
+    plant is unstable."""
+    for _ in range(11):
+        new = k - step
+        new[:2] = np.maximum(new[:2], 0.0)
+        if loop_is_stable(plant, new, ctrl):
+            return new
+        step = step / 2
+    return k
 
 
 def _apply_step(rho, step, guard: Safeguards, ctrl: TwoDOFSettings) -> tuple[np.ndarray, int]:

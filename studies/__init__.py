@@ -51,5 +51,14 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~5 s",
             module="studies.pem",
         ),
+        StudyInfo(
+            name="ift",
+            title="Iterative feedback tuning of the two-mass motor: the thesis' CGT-based IFT, conventional IFT, "
+                  "oracle and one-experiment tune-and-identify",
+            regenerates=("Table 3.1", "Table 3.2", "Figs 3.9-3.22"),
+            runtime_full="~2 min",
+            runtime_quick="~10 s",
+            module="studies.ift",
+        ),
     )
 }

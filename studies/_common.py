@@ -117,6 +117,12 @@ def render_table_md(title: str, result: dict) -> str:
                 cells += [_fmt(entry.get("thesis")), _fmt(entry.get("ours"))]
             lines.append(f"| {row_name} | " + " | ".join(cells) + " |")
         lines.append("")
+    for title, comparison in result.get("comparisons", {}).items():
+        lines += [f"## {title}", "", "| " + " | ".join(["row"] + comparison["columns"]) + " |",
+                  "|---|" + "---|" * len(comparison["columns"])]
+        for row_name, values in comparison["rows"].items():
+            lines.append(f"| {row_name} | " + " | ".join(_fmt(v) for v in values) + " |")
+        lines.append("")
     if result.get("checks"):
         lines += ["## Checks", "", "| check | measured | target | pass |", "|---|---|---|---|"]
         for check in result["checks"]:
@@ -144,8 +150,9 @@ def run_study(name: str, title: str, thesis_tables: list[str], run: Callable[[St
               out: Path, seed: int, quick: bool, spawn: bool = False) -> Path:
     """Run one study into a temporary folder and move it to ``out/name`` when it completes.
 
-    ``run`` returns a dict with ``tables``, ``settings`` and optionally ``checks``, ``findings`` and
-    ``extra``; this function adds provenance and writes ``result.json`` and ``table.md``.
+    ``run`` returns a dict with ``tables``, ``settings`` and optionally ``comparisons`` (tables of our
+    own numbers: ``{title: {"columns": [...], "rows": {name: [values]}}}``), ``checks``, ``findings``
+    and ``extra``; this function adds provenance and writes ``result.json`` and ``table.md``.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -163,6 +170,7 @@ def run_study(name: str, title: str, thesis_tables: list[str], run: Callable[[St
                 "settings": _jsonable(body["settings"]),
                 "versions": package_versions(),
                 "tables": _jsonable(body["tables"]),
+                "comparisons": _jsonable(body.get("comparisons", {})),
                 "checks": _jsonable(body.get("checks", [])),
                 "findings": list(body.get("findings", [])),
                 "extra": _jsonable(body.get("extra", {})),
