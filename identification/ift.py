@@ -105,15 +105,19 @@ def loop_filter(signals: np.ndarray, plant, k, settings: TwoDOFSettings) -> np.n
     return out
 
 
+def loop_spectral_radius(plant, k, settings: TwoDOFSettings) -> float:
+    """Spectral radius of one sample of the feedback loop (plant ZOH, lead, delay, ``C_y``)."""
+    A = np.array(_loop_step(settings)(np.asarray(plant, dtype=float), np.asarray(k, dtype=float)))
+    return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
 def loop_is_stable(plant, k, settings: TwoDOFSettings) -> bool:
     """Whether the feedback loop (plant ZOH, lead, delay, ``C_y``) is not unstable.
 
     Computed from the Jacobian of one closed-loop sample (a linear map). A spectral radius of 1 within
     1e-9 counts as stable: with ``KI = 0`` the integrator state is a decoupled pole at ``z = 1``.
     """
-    fun = _loop_step(settings)
-    A = np.array(fun(np.asarray(plant, dtype=float), np.asarray(k, dtype=float)))
-    return bool(np.max(np.abs(np.linalg.eigvals(A))) < 1 + 1e-9)
+    return loop_spectral_radius(plant, k, settings) < 1 + 1e-9
 
 
 @lru_cache(maxsize=8)
@@ -230,6 +234,8 @@ class IFTResult:
         One entry per experiment-and-update.
     rho : ndarray
         Final estimates (after the last update).
+    k : ndarray
+        Final controller gains (``k(rho)``, or the directly tuned gains of 'identify').
     best : IFTIteration
         The iteration with the lowest measured ``J``.
     experiments : int
@@ -244,6 +250,7 @@ class IFTResult:
 
     history: list
     rho: np.ndarray
+    k: np.ndarray
     best: IFTIteration
     experiments: int
     status: str
@@ -388,7 +395,7 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
             if on_experiment:
                 on_experiment(iteration, data)
             if settings.method == "identify":
-                rho[2:] = _identify_plant(data, rho)
+                rho[2:] = _identify_plant(data, rho, warm=good is not None)
                 J, grad, R, extra = gain_gradient(data, k, np.eye(6), ctrl, plant=plant_from_rho(rho))
             else:
                 J, grad, R, extra = output_gradient(data, rho, settings, rig, truth)
@@ -418,7 +425,7 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
     if not accepted:
         raise InputError(f"the initial controller failed on the rig ({status}): start from a stabilising controller")
     best = min(accepted, key=lambda h: h.J)
-    return IFTResult(history=history, rho=rho, best=best, experiments=experiments, status=status,
+    return IFTResult(history=history, rho=rho, k=k, best=best, experiments=experiments, status=status,
                      settings=settings, first_data=first, last_data=last)
 
 
@@ -445,24 +452,29 @@ def _update(rho, k, step, settings: IFTSettings, ctrl: TwoDOFSettings):
     return rho, gains(rho)
 
 
-def _identify_plant(data: ExperimentData, rho) -> np.ndarray:
+def _identify_plant(data: ExperimentData, rho, warm: bool) -> np.ndarray:
     """Physical estimates (rho order) from one closed-loop record.
 
-    Two starts, the previous estimates and the record's own ARX/Steiglitz-McBride guess; the lower
-    converged cost wins (:func:`identification.two_mass.identify_two_mass`).
+    ``warm``: start from the previous estimates alone (they came from the previous record). Otherwise,
+    or when that fails, two starts, the previous estimates and the record's own ARX/Steiglitz-McBride
+    guess; the lower converged cost wins (:func:`identification.two_mass.identify_two_mass`).
 
     Output-error PEM is consistent in closed loop here because the disturbance is white output noise,
     so ``H = 1`` is the true noise model (the direct method). A failed fit keeps the old estimates.
     """
-    from identification.pem import PEMSettings
+    from identification.pem import PEMSettings, pem
     from identification.two_mass import identify_two_mass
 
-    previous = dict(zip(TwoMassParameters.names, plant_from_rho(rho)))
-    try:
-        result, _ = identify_two_mass(ExperimentData(data.t, data.u, data.y, data.Ts), previous,
-                                      PEMSettings(max_nfev=50))
-    except InputError:
-        return np.asarray(rho, dtype=float)[2:]
+    record = ExperimentData(data.t, data.u, data.y, data.Ts)
+    settings = PEMSettings(max_nfev=50)
+    result = None
+    if warm:
+        result = pem(two_mass_model(), record, plant_from_rho(rho), settings)
+    if result is None or not result.success:
+        try:
+            result, _ = identify_two_mass(record, dict(zip(TwoMassParameters.names, plant_from_rho(rho))), settings)
+        except InputError:
+            return np.asarray(rho, dtype=float)[2:]
     if not result.success:
         return np.asarray(rho, dtype=float)[2:]
     J1, C1, J2, C2, K1 = result.x
@@ -499,3 +511,45 @@ def _apply_step(rho, step, guard: Safeguards, ctrl: TwoDOFSettings) -> tuple[np.
             return new, halvings
         step = step / 2
         halvings += 1
+
+
+def optimal_gains(truth: TwoMassParameters, u_m, k0, ctrl: TwoDOFSettings, max_nfev: int = 100):
+    """The gains minimising ``J`` on the noise-free true plant: what the controller structure can reach.
+
+    Levenberg-Marquardt on the tracking error with its exact Jacobian ``-T_o r`` (the oracle
+    gradient, exact without noise). Not an IFT method: it needs the true plant and runs offline.
+
+    Returns
+    -------
+    k : ndarray
+        Optimal gains (``KP, KI`` kept >= 0 only if the optimum has them so; unconstrained).
+    J : float
+        Its cost (eq. 3.27) on the noise-free loop.
+    """
+    from scipy.optimize import least_squares
+
+    u_m = np.asarray(u_m, dtype=float).ravel()
+    n = u_m.size
+    step = two_dof_controller(np.zeros(6), ctrl).step
+    loop = _closed_loop_rollout(two_mass_model(), step, ctrl.Ts, n, 0.0)
+    plant = truth.vector()
+    y_m = regressors(u_m, np.zeros(n), ctrl)[1]
+
+    def simulate(k):
+        yu, _ = evaluate(loop, np.zeros(3), np.zeros(ctrl.n_states), np.vstack([u_m, np.zeros(n)]), plant, k)
+        return yu[0]
+
+    def residual(k):
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = y_m - simulate(k)
+        return np.where(np.isfinite(e), e, 1e10)
+
+    def jacobian(k):
+        r, _ = regressors(u_m, simulate(k), ctrl)
+        with np.errstate(over="ignore", invalid="ignore"):
+            jac = -loop_filter(r, plant, k, ctrl).T
+        return np.where(np.isfinite(jac), jac, 0.0)
+
+    solution = least_squares(residual, np.asarray(k0, dtype=float), jac=jacobian, method="lm", x_scale="jac",
+                             max_nfev=max_nfev)
+    return solution.x, cost(y_m, simulate(solution.x))

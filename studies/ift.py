@@ -19,13 +19,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from identification.ift import IFTSettings, Safeguards, plant_from_rho, regressors, sensitivity, tune  # noqa: E402
+from identification.ift import (IFTSettings, Safeguards, gains, loop_spectral_radius, optimal_gains,  # noqa: E402
+                                plant_from_rho, regressors, sensitivity, tune)
 from identification.two_mass import identify_two_mass  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
-from studies.ift_settings import THESIS_INITIAL_RHO, THESIS_ITERATIONS, reference_command  # noqa: E402
+from studies.ift_settings import SAFEGUARDS, THESIS_INITIAL_RHO, reference_command  # noqa: E402
 from studies.pem import THESIS_OPEN_LOOP, TABLE_OF_RATIO, _key  # noqa: E402
 from workbench.controllers.cgt import RHO_NAMES, identifiability  # noqa: E402
-from workbench.controllers.two_dof import TwoDOFSettings  # noqa: E402
+from workbench.controllers.two_dof import TwoDOFSettings, two_dof_controller  # noqa: E402
+from workbench.errors import InputError  # noqa: E402
 from workbench.experiment import SensorSettings, VirtualECP205  # noqa: E402
 from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters, transfer_function  # noqa: E402
 from workbench.signals import gaussian_plus_steps  # noqa: E402
@@ -72,8 +74,7 @@ class IFTStudySettings:
     thesis_step_sizes: tuple = (0.5, 0.2, 0.1, 0.05)
     iterations: tuple = (("1:1", 40), ("1:3", 70))
     sensor: SensorSettings = SensorSettings()
-    safeguards: Safeguards = Safeguards(project_gains=True, stability_check=True, max_relative_step=0.2,
-                                        backoff=True)
+    safeguards: Safeguards = SAFEGUARDS
 
 
 QUICK = IFTStudySettings(duration=20.0, iterations=(("1:1", 6), ("1:3", 6)))
@@ -135,7 +136,8 @@ def run(context: StudyContext) -> dict:
             results[name] = tune(rig, rho0, u_m, method_settings, truth=truth, on_experiment=on_experiment)
             result = results[name]
             steps = np.arange(len(result.history))
-            rec.log_series(f"{entity}/J", steps, result.J, names=["J"], timeline="iteration")
+            finite_J = np.where(np.isfinite(result.J), result.J, np.nan)
+            rec.log_series(f"{entity}/J", steps, finite_J, names=["J"], timeline="iteration")
             physical = np.array([plant_from_rho(h.rho) / truth.vector() for h in result.history])
             rec.log_series(f"{entity}/estimate_over_truth", steps, physical,
                            names=[f"{n} / truth" for n in TwoMassParameters.names], timeline="iteration")
@@ -144,9 +146,25 @@ def run(context: StudyContext) -> dict:
         for prefix in ("thesis_as_written", "thesis_step3_gradients"):
             results[prefix] = _best_step_size(results, prefix)
         open_loop = _open_loop_estimate(context, ratio_index, truth, settings)
+        # Where minimising J alone leads: LM on the noise-free true loop from the true CGT gains.
+        k_true = gains(np.concatenate([[0.05, 0.01], [truth.J1, truth.J2, truth.C1, truth.C2, truth.K1]]))
+        k_opt, J_opt = optimal_gains(truth, u_m, k_true, TwoDOFSettings())
+        J_opt_rig = _measured_cost(truth, k_opt, u_m, settings, context.rng(ratio_index, 3))
         tables[table] = _thesis_table(table, rho0, results, open_loop)
         comparisons[f"Methods, inertia ratio {ratio}"] = _comparison(results, truth)
         ratio_checks, ratio_findings, ratio_extra = _assess(ratio, truth, results, iterations[ratio], settings, u_m)
+        radius = loop_spectral_radius(truth.vector(), k_opt, TwoDOFSettings())
+        ratio_extra["structure_optimum"] = {"gains": dict(zip(("KP", "KI", "Kx1", "Kx2", "Kx3", "KuM"), k_opt.tolist())),
+                                            "J_noise_free": J_opt, "J_on_the_noisy_rig": J_opt_rig,
+                                            "loop_spectral_radius": radius, "cgt_gains_of_truth": k_true.tolist()}
+        ratio_findings.append(
+            f"{ratio}: the best the six gains can do on this command (noise-free true loop, Levenberg-Marquardt "
+            f"from the true plant's CGT gains) is J = {J_opt:.3g} ({J_opt_rig:.3g} measured on the noisy rig; loop "
+            f"spectral radius {radius:.4f}), with KP = {k_opt[0]:.4g}, KI = {k_opt[1]:.3g} and feedforward gains "
+            f"{', '.join(f'{v:.3g}' for v in k_opt[2:])} against the true plant's CGT gains "
+            f"{', '.join(f'{v:.3g}' for v in k_true[2:])}. Unconstrained, J rewards gains at the edge of "
+            "stability, where measurement noise makes them fail: a tuning method needs the stability safeguards, "
+            "and the J-optimal feedforward is not eq. 3.17's.")
         checks += ratio_checks
         findings += ratio_findings
         extra[ratio] = ratio_extra
@@ -160,6 +178,17 @@ def run(context: StudyContext) -> dict:
     )
     return {"settings": settings, "tables": tables, "comparisons": comparisons, "checks": checks,
             "findings": findings, "extra": extra}
+
+
+def _measured_cost(truth, k, u_m, settings, rng) -> float:
+    """``J`` of the gains ``k`` measured on a noisy virtual rig (NaN if the loop blows up)."""
+    rig = VirtualECP205(truth, rng, sensor=settings.sensor)
+    try:
+        data = rig.run_controller(two_dof_controller(k, TwoDOFSettings()), u_m)
+    except InputError:
+        return float("nan")
+    _, y_m = regressors(data.r, data.y, TwoDOFSettings())
+    return float(0.5 * np.mean((y_m - data.y) ** 2))
 
 
 def _best_step_size(results: dict, prefix: str):
@@ -287,7 +316,9 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, result in results.items():
         per_iteration = 3 if result.settings.method == "conventional" else 1
-        ax.semilogy(np.arange(1, len(result.J) + 1) * per_iteration, result.J, marker=".", label=name)
+        accepted = np.array([np.nan if h.rejected or not np.isfinite(h.J) else h.J for h in result.history])
+        accepted[accepted > 1e3 * result.J[0]] = np.nan  # a diverged experiment would flatten the plot
+        ax.semilogy(np.arange(1, len(accepted) + 1) * per_iteration, accepted, marker=".", label=name)
     ax.set_xlabel("experiments")
     ax.set_ylabel("J (rad/s)^2")
     ax.set_title(f"Fig. {numbers[4]} (regenerated): performance index, inertia ratio {ratio}")

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from identification.ift import Safeguards
 from workbench.errors import InputError, require_positive
 from workbench.signals import n_samples_for
 
@@ -20,6 +21,12 @@ THESIS_INITIAL_RHO = {
 
 THESIS_ITERATIONS = {"1:1": 40, "1:3": 70}
 """IFT iterations the thesis runs per inertia ratio (thesis 3.5)."""
+
+SAFEGUARDS = Safeguards(project_gains=True, stability_check=True, max_relative_step=0.2, backoff=True)
+"""The safeguards of ``workbench tune ift --safeguards`` and of the study's safeguarded methods:
+``KP, KI >= 0`` and positive estimates, stability of the estimated loop with step halving, a 20 %
+trust region on the physical estimates, and back-off to the last accepted estimates with half the
+step when an experiment fails on the rig or ``J`` doubles."""
 
 
 def reference_command(rng: np.random.Generator, duration: float, Ts: float = 0.01, amplitude: float = 10.0,

@@ -6,6 +6,8 @@
     Run studies; each writes ``DIR/<study>/{result.json, table.md, *.png, recording.rrd}``.
 ``workbench identify torsional --data FILE.csv [--json OUT] [--initial J1=..,..] [--noise-model M] [--seed N]``
     Grey-box identification of a two-mass drive from a ``t,u,y`` CSV record.
+``workbench tune ift --ratio 1:1|1:3 --method M [--iterations N] [--plant PARAMS.json] [--initial KP=..,..] [--json OUT] ...``
+    Iterative feedback tuning of the CGT 2DOF controller on a virtual ECP 205 (thesis 3.4-3.5).
 
 Bad input gives a one-line message naming the problem and exit code 2, with nothing written.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -23,6 +26,7 @@ from workbench.errors import InputError
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+TUNE_MIN_DURATION = 1.0  # s: shortest experiment ``tune`` accepts (100 samples at Ts = 0.01 s)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,7 +68,54 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--initial-state", default="estimate", choices=["estimate", "zero"])
     ident.add_argument("--max-nfev", type=int, default=200, help="largest number of model evaluations per start (default 200)")
     ident.add_argument("--seed", type=_seed, default=0, help="accepted for uniformity; the method draws no random numbers")
+
+    tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
+    tune.add_argument("algorithm", choices=["ift"], help="tuning method (iterative feedback tuning, thesis 3.4)")
+    tune.add_argument("--ratio", required=True, choices=["1:1", "1:3"],
+                      help="inertia ratio: the thesis' initial estimates, iterations and (without --plant) true plant")
+    tune.add_argument("--method", required=True, choices=["thesis", "conventional", "oracle", "identify"],
+                      help="how the output gradient is obtained (see the README)")
+    tune.add_argument("--iterations", type=_positive_int("--iterations"),
+                      help="IFT iterations (default: the thesis' 40 for 1:1, 70 for 1:3)")
+    tune.add_argument("--plant", type=Path, help="JSON object {J1, C1, J2, C2, K1} of the virtual rig's true plant "
+                      "(default: the thesis' plant of --ratio)")
+    tune.add_argument("--initial", default="", help="override initial estimates, e.g. KP=0.01,J2=8e-3 "
+                      "(names KP, KI, J1, J2, C1, C2, K1; the rest from the thesis' table)")
+    tune.add_argument("--step-size", type=_positive_float("--step-size"), default=0.5,
+                      help="step size gamma of eq. 3.48 (default 0.5)")
+    tune.add_argument("--safeguards", action="store_true",
+                      help="project the gains, check stability, limit each physical step to 20%% (default: thesis as written)")
+    tune.add_argument("--seed", type=_seed, default=0, help="seed of the command signal and the measurement noise (default 0)")
+    tune.add_argument("--json", type=Path, help="write the result as JSON here")
+    tune.add_argument("--duration", type=_positive_float("--duration"), default=150.0,
+                      help="length of each experiment in s (default 150, at least 1)")
     return parser
+
+
+def _positive_int(flag: str):
+    """An argparse type: an integer >= 1, the error naming ``flag``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a positive integer, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{flag} must be a positive integer, got {text!r}")
+        return value
+    return parse
+
+
+def _positive_float(flag: str):
+    """An argparse type: a finite number > 0, the error naming ``flag``."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number, got {text!r}") from None
+        if not 0 < value < float("inf"):
+            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number, got {text!r}")
+        return value
+    return parse
 
 
 def _list() -> int:
@@ -147,6 +198,175 @@ def _identify(args) -> int:
     return 0 if result.success else EXIT_FAILED
 
 
+def _load_plant(path: Path):
+    """The true plant of the virtual rig from a JSON object with exactly the keys J1, C1, J2, C2, K1."""
+    from workbench.plants.torsional import TwoMassParameters
+
+    names = TwoMassParameters.names
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"--plant: no such file {str(path)!r}") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as error:
+        raise InputError(f"--plant: cannot read {str(path)!r} ({type(error).__name__})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise InputError(f"--plant {path}: not JSON ({error.msg} at line {error.lineno}, column {error.colno})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"--plant {path}: expected a JSON object with keys {', '.join(names)}, got {type(data).__name__}")
+    missing = [n for n in names if n not in data]
+    unknown = [k for k in data if k not in names]
+    if missing or unknown:
+        problems = ([f"missing key(s) {', '.join(missing)}"] if missing else []) + (
+            [f"unknown key(s) {', '.join(map(repr, unknown))}"] if unknown else [])
+        raise InputError(f"--plant {path}: {'; '.join(problems)} (expected exactly {', '.join(names)})")
+    for name in names:
+        if isinstance(data[name], bool) or not isinstance(data[name], (int, float)):
+            raise InputError(f"--plant {path}: {name} must be a number, got {data[name]!r}")
+    try:
+        return TwoMassParameters(**{name: data[name] for name in names})
+    except InputError as error:
+        raise InputError(f"--plant {path}: {error}") from None
+
+
+def _initial_rho(text: str, base):
+    """``base`` (rho order) with the ``NAME=VALUE`` overrides of ``--initial``, each entry validated."""
+    from workbench.controllers.cgt import RHO_NAMES, RHO_UNITS
+    from workbench.errors import require_positive
+
+    rho = base.copy()
+    seen = set()
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in RHO_NAMES:
+            raise InputError(f"--initial: {item!r} is not NAME=VALUE with NAME one of {', '.join(RHO_NAMES)}")
+        if name in seen:
+            raise InputError(f"--initial: {name} given twice")
+        seen.add(name)
+        try:
+            number = float(value)
+        except ValueError:
+            raise InputError(f"--initial: {name}={value.strip()!r} is not a number") from None
+        i = RHO_NAMES.index(name)
+        if i < 2:
+            if not (math.isfinite(number) and number >= 0):
+                raise InputError(f"--initial: {name} must be a finite number >= 0 {RHO_UNITS[i]}, got {value.strip()!r}")
+        else:
+            number = require_positive(f"--initial: {name}", number, RHO_UNITS[i])
+        rho[i] = number
+    return rho
+
+
+def _finite_or_none(value):
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _named(names, values) -> dict:
+    return {name: _finite_or_none(v) for name, v in zip(names, values)}
+
+
+def _tune(args) -> int:
+    """``workbench tune ift``: validate everything, then run :func:`identification.ift.tune` on a virtual rig."""
+    import numpy as np
+
+    from identification.ift import IFTSettings, Safeguards, gains, loop_is_stable, plant_from_rho, tune
+    from studies.ift_settings import SAFEGUARDS, THESIS_INITIAL_RHO, THESIS_ITERATIONS, reference_command
+    from workbench.controllers.cgt import GAIN_NAMES, RHO_NAMES, RHO_UNITS
+    from workbench.controllers.two_dof import TwoDOFSettings
+    from workbench.experiment import SensorSettings, VirtualECP205
+    from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters
+
+    if args.json is not None and args.json.is_dir():
+        raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
+    if args.duration < TUNE_MIN_DURATION:
+        raise InputError(f"--duration must be at least {TUNE_MIN_DURATION:g} s, got {args.duration:g}")
+    truth = THESIS_PLANTS[args.ratio] if args.plant is None else _load_plant(args.plant)
+    plant_label = f"thesis' {args.ratio} plant" if args.plant is None else f"plant of {args.plant}"
+    rho0 = _initial_rho(args.initial, THESIS_INITIAL_RHO[args.ratio])
+    controller = TwoDOFSettings()
+    if not loop_is_stable(truth.vector(), gains(rho0), controller):
+        raise InputError(f"--initial: the initial controller KP = {rho0[0]:g} N m s/rad, KI = {rho0[1]:g} N m/rad "
+                         f"destabilises the {plant_label}; start from smaller gains")
+    safeguards = SAFEGUARDS if args.safeguards else Safeguards()
+    iterations = args.iterations if args.iterations is not None else THESIS_ITERATIONS[args.ratio]
+    settings = IFTSettings(method=args.method, iterations=iterations, step_size=args.step_size,
+                           safeguards=safeguards, controller=controller)
+    command_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(args.seed).spawn(2))
+    command = dict(amplitude=10.0, hold_time=2.0)
+    u_m = reference_command(command_rng, args.duration, controller.Ts, **command)
+    sensor = SensorSettings()
+    rig = VirtualECP205(truth, noise_rng, Ts=controller.Ts, sensor=sensor)
+
+    print(f"IFT, method {args.method}, ratio {args.ratio}: {iterations} iterations of {args.duration:g} s on a "
+          f"virtual ECP 205 with the {plant_label}, seed {args.seed}", file=sys.stderr)
+    used = [rho0]  # the estimates of the experiment whose J is reported (tune passes the updated ones)
+
+    def progress(iteration, J, rho):
+        print(f"iteration {iteration:4d}  J = {J:.6g}  KP = {used[0][0]:.6g}  KI = {used[0][1]:.6g}", file=sys.stderr)
+        used[0] = np.array(rho, dtype=float)
+
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging run is reported by status
+        result = tune(rig, rho0, u_m, settings, truth=truth if args.method == "oracle" else None, progress=progress)
+
+    J = result.J
+    best_iteration = next(i for i, h in enumerate(result.history) if h is result.best)
+    diverged = result.status.startswith("diverged")
+    per_iteration = 3 if args.method == "conventional" else 1
+    print(f"status: {result.status}")
+    print(f"experiments: {result.experiments} ({per_iteration} per iteration)")
+    print(f"J (eq. 3.27): initial {J[0]:.6g}, final {J[-1]:.6g} (iteration {J.size - 1}), "
+          f"best {result.best.J:.6g} at iteration {best_iteration}")
+    width = max(map(len, RHO_NAMES))
+    blocks = [("final estimates (after the last update)", result.rho)]
+    if diverged:
+        blocks.insert(0, (f"best iterate (iteration {best_iteration})", result.best.rho))
+    for title, rho in blocks:
+        print(f"{title}:")
+        for name, value, unit in zip(RHO_NAMES, rho, RHO_UNITS):
+            print(f"  {name:<{width}} = {value:<12.6g} {unit}")
+    # 'identify' tunes the gains directly (not through k(rho)); the gains after its last update are
+    # not kept by IFTResult, so only the measured ones (best) are reported for it.
+    gains_final = _named(GAIN_NAMES, result.k)
+    payload = {
+        "method": args.method,
+        "ratio": args.ratio,
+        "status": result.status,
+        "experiments": result.experiments,
+        "J": [_finite_or_none(v) for v in J],
+        "J_best": _finite_or_none(result.best.J),
+        "best_iteration": best_iteration,
+        "rho_initial": _named(RHO_NAMES, rho0),
+        "rho_final": _named(RHO_NAMES, result.rho),
+        "rho_best": _named(RHO_NAMES, result.best.rho),
+        "physical_estimates": _named(TwoMassParameters.names, plant_from_rho(result.rho)),
+        "gains_final": gains_final,
+        "gains_best": _named(GAIN_NAMES, result.best.k),
+        "settings": {
+            "iterations": iterations,
+            "step_size": args.step_size,
+            "controller_gradient": settings.controller_gradient,
+            "safeguards": {"project_gains": safeguards.project_gains, "kp_max": _finite_or_none(safeguards.kp_max),
+                           "stability_check": safeguards.stability_check,
+                           "max_relative_step": safeguards.max_relative_step},
+            "controller": {"Ts": controller.Ts, "Td": controller.Td, "phase_lead": controller.phase_lead,
+                           "computation_delay": controller.computation_delay},
+            "duration": args.duration,
+            "command": {"kind": "random levels", **command},
+            "sensor": {"noise_std": sensor.noise_std, "encoder_counts": sensor.encoder_counts},
+            "plant": "thesis" if args.plant is None else str(args.plant),
+        },
+        "seed": args.seed,
+        "truth": truth.as_dict(),
+    }
+    if args.json is not None:
+        _write_json_atomically(args.json, payload)
+        print(f"wrote {args.json}")
+    return EXIT_FAILED if diverged else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``workbench`` console script."""
     try:
@@ -155,6 +375,8 @@ def main(argv: list[str] | None = None) -> int:
             return _list()
         if args.command == "reproduce":
             return _reproduce(args)
+        if args.command == "tune":
+            return _tune(args)
         return _identify(args)
     except InputError as error:
         print(f"workbench: error: {error}", file=sys.stderr)
