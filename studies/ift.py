@@ -283,6 +283,14 @@ def _assess(ratio, truth, results, n_iterations, settings, u_m):
         f"{truth.K1:.3g}): minimising J does not identify the plant. M has rank {report['rank']} (the gains fix "
         f"four combinations of five parameters), and the J-optimal gains are not the CGT gains of the true "
         "plant: the phase lead and the truncated Taylor series shift them, so J pulls the estimates off the truth.")
+    ranges = ", ".join(f"{n} {lo:.2g} to {hi:.2g}" for n, (lo, hi) in report["parameter_range"].items())
+    findings.append(
+        f"{ratio}: what the thesis' method can identify: the gains fix only "
+        f"{', '.join(report['determined'])} (at the safeguarded estimate: "
+        f"{', '.join(f'{v:.3g}' for v in report['determined'].values())}); no single physical parameter is "
+        f"determined. Along the null direction of M (per +1 kg m^2 of J2: "
+        f"{', '.join(f'{n} {v:+.3g}' for n, v in report['null_direction_physical'].items())}) an exact family of "
+        f"plants gives the same controller, spanning {ranges}.")
     findings.append(
         f"{ratio}: Gauss-Newton matrix of J at the safeguarded estimate (scaled to relative parameters): "
         f"singular values {', '.join(f'{v:.2e}' for v in singular)}; the smallest two are "
@@ -298,6 +306,8 @@ def _assess(ratio, truth, results, n_iterations, settings, u_m):
         "identifiability_at_safeguarded_estimate": {
             "rank_M": report["rank"], "singular_values_M": report["singular_values"],
             "null_direction_relative": report["null_direction_relative"],
+            "null_direction_physical": report["null_direction_physical"],
+            "determined_combinations": report["determined"],
             "parameter_range_with_equal_gains": report["parameter_range"],
             "gauss_newton_singular_values_relative": singular.tolist(),
         },

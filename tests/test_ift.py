@@ -98,7 +98,8 @@ def test_loop_stability_against_python_control(kp, stable):
 SAFE = Safeguards(project_gains=True, stability_check=True, max_relative_step=0.2, backoff=True)
 
 
-@pytest.mark.parametrize("method, safeguards", [("oracle", SAFE), ("conventional", SAFE), ("thesis", SAFE)])
+@pytest.mark.parametrize("method, safeguards", [("oracle", SAFE), ("conventional", SAFE), ("thesis", SAFE),
+                                               ("identify", Safeguards())])
 def test_every_method_lowers_J_from_the_thesis_initial_controller(u_m, method, safeguards):
     rig = VirtualECP205(TRUTH, np.random.default_rng(5), sensor=SensorSettings(0.01, 16000))
     result = tune(rig, RHO_THESIS_INITIAL, u_m, IFTSettings(method=method, iterations=6, safeguards=safeguards),
