@@ -437,7 +437,7 @@ def main() -> int:
          lambda: rig.run_controller(two_dof_controller(gains(RHO), ctrl), u_m)),
         ("output_gradient (regressors + loop_filter + M, gradient, R)", lambda: output_gradient(data, RHO, settings)),
         ("  regressors (6 x N regressor and y_m, one compiled call)", lambda: regressors(data.r, data.y, ctrl)),
-        ("  loop_filter (T_o on the 6 rows: 6 compiled rollouts)", lambda: loop_filter(r, plant_from_rho(RHO), k, ctrl)),
+        ("  loop_filter (T_o on the 6 rows: one batched compiled rollout)", lambda: loop_filter(r, plant_from_rho(RHO), k, ctrl)),
         ("rest: M, gains, gradient/R/J, failure test, stability flag, update",
          lambda: ours_rest(data, RHO, r, y_m, filtered, settings)),
         ("  gain_jacobian + 2 gains calls (CasADi VM)",
@@ -450,10 +450,9 @@ def main() -> int:
     # compiled kernels alone, bound once through Function.buffer (what evaluate adds on top)
     exp_fun = _closed_loop_rollout(rig.model, two_dof_controller(k, ctrl).step, TS, N, resolution)
     reg_fun = ift._regressor_function(ctrl, N)
-    lf_fun = _closed_loop_rollout(two_mass_model(), feedback_step(ctrl), TS, N, 0.0)
-    nxc_fb = feedback_step(ctrl).size1_in(0)
+    lf_fun = ift._loop_filter_function(ctrl, N, 6)
     rn = np.vstack([u_m, noise])
-    lf_args = (np.zeros(3), np.zeros(nxc_fb), np.vstack([r[0], zeros]), plant_from_rho(RHO), k)
+    lf_args = (r, plant_from_rho(RHO), k)
     kernels = [
         ("closed-loop experiment kernel (yu 2 x N and x 3 x N out)",
          buffer_kernel(exp_fun, np.zeros(3), np.zeros(ctrl.n_states), rn, truth, k)),
@@ -461,8 +460,8 @@ def main() -> int:
          lambda: evaluate(exp_fun, np.zeros(3), np.zeros(ctrl.n_states), rn, truth, k)),
         ("regressor kernel", buffer_kernel(reg_fun, u_m[None, :], data.y[None, :])),
         ("  the same through evaluate (as regressors calls it)", lambda: evaluate(reg_fun, u_m[None, :], data.y[None, :])),
-        ("loop-filter kernel, one row (x 3 x N out, unused)", buffer_kernel(lf_fun, *lf_args)),
-        ("  the same through evaluate (loop_filter makes 6 of these)", lambda: evaluate(lf_fun, *lf_args)),
+        ("loop-filter kernel, 6 rows at once", buffer_kernel(lf_fun, *lf_args)),
+        ("  the same through evaluate (as loop_filter calls it)", lambda: evaluate(lf_fun, *lf_args)),
         ("Function.buffer() set-up and release, experiment Function", lambda: exp_fun.buffer()),
         ("Function.buffer() set-up and release, loop-filter Function", lambda: lf_fun.buffer()),
         ("Function.buffer() set-up and release, regressor Function", lambda: reg_fun.buffer()),
@@ -559,7 +558,7 @@ def main() -> int:
     print("compiled kernels alone (Function.buffer bound once) against the calls through evaluate (ms)")
     for label, tm in kernel_t.items():
         print(f"  {label:<66}{1e3 * tm.median:>9.3f}{1e3 * tm.min:>9.3f}{tm.runs:>6}")
-    print(f"  evaluate calls per iteration: 1 experiment + 1 regressor + {r.shape[0]} loop-filter rollouts")
+    print("  evaluate calls per iteration: 1 experiment + 1 regressor + 1 batched loop-filter rollout")
     print(f"  in context, alternating as output_gradient runs them: loop_filter {1e3 * context[0]:.2f}, then "
           f"filtered.T @ M (15000 x 6 by 6 x 7, BLAS) {1e3 * context[1]:.3f}, the same matmul again at once "
           f"{1e3 * context[2]:.3f} (medians of {runs})")

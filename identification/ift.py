@@ -81,7 +81,8 @@ def _regressor_function(settings: TwoDOFSettings, n: int) -> ca.Function:
     U = ca.MX.sym("u_m", 1, n)
     Y = ca.MX.sym("y", 1, n)
     _, out = step.mapaccum("regressors", n)(ca.DM.zeros(4), ca.vertcat(U, Y))
-    return compiled(ca.Function("ift_regressors", [U, Y], [out[:6, :], out[6, :]], ["u_m", "y"], ["r", "y_m"]))
+    return compiled(ca.Function("ift_regressors", [U, Y], [out[:6, :], out[6, :]], ["u_m", "y"], ["r", "y_m"]),
+                    key=f"{step.serialize()}|{n}")
 
 
 def regressors(u_m, y, settings: TwoDOFSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -92,17 +93,41 @@ def regressors(u_m, y, settings: TwoDOFSettings) -> tuple[np.ndarray, np.ndarray
 
 
 def loop_filter(signals: np.ndarray, plant, k, settings: TwoDOFSettings) -> np.ndarray:
-    """``T_o`` of the plant ``plant`` with ``C_y(k)`` applied to each row of ``signals`` (noise free)."""
-    signals = np.atleast_2d(signals)
-    n = signals.shape[1]
-    fun = _closed_loop_rollout(two_mass_model(), feedback_step(settings), settings.Ts, n, 0.0)
-    n_xc = feedback_step(settings).size1_in(0)
-    out = np.empty_like(signals)
-    plant = np.asarray(plant, dtype=float)
-    for i, row in enumerate(signals):
-        yu, _ = evaluate(fun, np.zeros(3), np.zeros(n_xc), np.vstack([row, np.zeros(n)]), plant, k)
-        out[i] = yu[0]
-    return out
+    """``T_o`` of ``plant`` with ``C_y(k)`` applied to each row of ``signals`` (noise free), in one call."""
+    signals = np.atleast_2d(np.asarray(signals, dtype=float))
+    fun = _loop_filter_function(settings, signals.shape[1], signals.shape[0])
+    return evaluate(fun, signals, np.asarray(plant, dtype=float), np.asarray(k, dtype=float))[0]
+
+
+@lru_cache(maxsize=8)
+def _loop_filter_function(settings: TwoDOFSettings, n: int, channels: int) -> ca.Function:
+    """Compiled ``(w (channels x N), p, k) -> (y (channels x N))``: the loop ``T_o`` on every row at once."""
+    from workbench.simulation import zoh_matrices
+
+    model = two_mass_model()
+    step = feedback_step(settings)
+    nz = model.nx + step.size1_in(0)
+    z = ca.SX.sym("z", nz, channels)
+    w = ca.SX.sym("w", channels)
+    phi = ca.SX.sym("Phi", model.nx, model.nx)
+    gamma = ca.SX.sym("Gamma", model.nx, 1)
+    c_row = ca.SX.sym("C", 1, model.nx)
+    k = ca.SX.sym("k", 6)
+    z_next, y = [], []
+    for j in range(channels):
+        x, xc = z[: model.nx, j], z[model.nx:, j]
+        y_j = c_row @ x
+        xc_next, u = step(xc, w[j], y_j, k)
+        z_next.append(ca.vertcat(phi @ x + gamma @ u, xc_next))
+        y.append(y_j)
+    sample = ca.Function("loop_sample", [z, w, phi, gamma, c_row, k], [ca.horzcat(*z_next), ca.vertcat(*y)])
+    W = ca.MX.sym("w", channels, n)
+    p = ca.MX.sym("p", model.np)
+    km = ca.MX.sym("k", 6)
+    phi_p, gamma_p = zoh_matrices(model, settings.Ts)(p)
+    _, Y = sample.mapaccum("loop_filter", n)(ca.DM.zeros(nz, channels), W, phi_p, gamma_p, model.matrices(p)[2], km)
+    return compiled(ca.Function("ift_loop_filter", [W, p, km], [Y], ["w", "p", "k"], ["y"]),
+                    key=f"{sample.serialize()}|{n}|{channels}")
 
 
 def loop_spectral_radius(plant, k, settings: TwoDOFSettings) -> float:
@@ -308,10 +333,11 @@ def gain_gradient(data: ExperimentData, k, M, ctrl: TwoDOFSettings, plant=None, 
         filtered, extra = _gradient_experiments(rig, data, k, ctrl), 2
     else:
         filtered, extra = loop_filter(r, plant, k, ctrl), 0  # T_o applied to each regressor (6 x N)
+    n = e.size
     with np.errstate(over="ignore", invalid="ignore"):  # an unstable T-hat overflows: reported by tune
-        d_ytilde = -(filtered.T @ M)
-        gradient = np.mean(e[:, None] * d_ytilde, axis=0)
-        R = np.mean(d_ytilde**2, axis=0)
+        # d ytilde/d theta = -(F^T M) with F = T_o r (6 x N): reduce with F before multiplying by M.
+        gradient = -(M.T @ (filtered @ e)) / n
+        R = np.einsum("ij,ij->j", M, (filtered @ filtered.T) @ M) / n
     return cost(y_m, data.y), gradient, R, extra
 
 

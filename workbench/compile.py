@@ -16,6 +16,7 @@ import shutil
 import subprocess
 import tempfile
 import warnings
+from collections import OrderedDict
 from pathlib import Path
 
 import casadi as ca
@@ -37,7 +38,7 @@ def compiler() -> str | None:
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
-def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",), key: str | None = None) -> ca.Function:
     """Return a natively compiled equivalent of ``fun``, or ``fun`` itself as a fallback.
 
     Parameters
@@ -46,6 +47,11 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function
         Function to compile (must not call plugins such as CVODES).
     flags : tuple of str
         Compiler optimisation flags.
+    key : str, optional
+        Identifies ``fun`` in the disk cache. By default the hash of ``fun.serialize()``, which for a
+        long ``mapaccum`` is megabytes and costs a large part of a second; callers that build ``fun``
+        from small parts pass a key made of those (e.g. the step Function's serialisation and the
+        number of samples).
 
     Returns
     -------
@@ -55,7 +61,8 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function
     cc = compiler()
     if cc is None:
         return fun
-    key = hashlib.sha256(fun.serialize().encode() + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:24]
+    identity = (fun.serialize() if key is None else f"{fun.name()}|{key}").encode()
+    key = hashlib.sha256(identity + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:24]
     if key in _FAILED:
         return fun
     folder = cache_dir()
@@ -80,6 +87,22 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function
     return ca.external(fun.name(), str(library))
 
 
+_BUFFERS: OrderedDict = OrderedDict()
+
+
+def _buffer(fun: ca.Function):
+    """``fun.buffer()``, kept for the Functions called most recently (building one costs ~0.5 ms)."""
+    entry = _BUFFERS.get(id(fun))
+    if entry is None or entry[0] is not fun:
+        entry = (fun, *fun.buffer())
+        _BUFFERS[id(fun)] = entry
+        if len(_BUFFERS) > 64:
+            _BUFFERS.popitem(last=False)
+    else:
+        _BUFFERS.move_to_end(id(fun))
+    return entry[1], entry[2]
+
+
 def evaluate(fun: ca.Function, *args) -> list[np.ndarray]:
     """Call ``fun`` on numpy arrays and return numpy arrays, without CasADi ``DM`` conversions.
 
@@ -94,7 +117,7 @@ def evaluate(fun: ca.Function, *args) -> list[np.ndarray]:
         fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
     if not dense:
         return [np.array(value, dtype=float) for value in fun.call(list(args))]
-    buffer, trigger = fun.buffer()
+    buffer, trigger = _buffer(fun)
     inputs = []
     for i, arg in enumerate(args):
         rows, cols = fun.size_in(i)

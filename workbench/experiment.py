@@ -194,7 +194,8 @@ def _closed_loop_rollout(model: LinearStateSpaceModel, step: ca.Function, Ts: fl
     c_p = model.matrices(p)[2]
     _, measured, states = roll(ca.vertcat(x0, xc0), rn, phi_p, gamma_p, c_p, qm)
     return compiled(ca.Function("closed_loop_experiment", [x0, xc0, rn, p, qm], [measured, states],
-                                ["x0", "xc0", "rn", "p", "q"], ["yu", "x"]))
+                                ["x0", "xc0", "rn", "p", "q"], ["yu", "x"]),
+                    key="|".join([model.f.serialize(), step.serialize(), repr(Ts), str(n), repr(resolution)]))
 
 
 class VirtualECP205:

@@ -178,7 +178,10 @@ def experiment_function(
 def _compiled_experiment(model: StateSpaceModel, Ts: float, n_samples: int, method: str, substeps: int):
     fun = experiment_function(model, Ts, n_samples, method, substeps)
     # CVODES is a plugin call: generated C cannot inline it, keep it in the virtual machine.
-    return fun if method == "cvodes" else compiled(fun)
+    if method == "cvodes":
+        return fun
+    return compiled(fun, key="|".join([model.f.serialize(), model.h.serialize(), repr(Ts), str(n_samples), method,
+                                       str(substeps)]))
 
 
 def simulate(
