@@ -125,7 +125,7 @@ def run(context: StudyContext) -> dict:
         for method_index, (name, method_settings) in enumerate(methods(settings, iterations[ratio]).items()):
             rig = VirtualECP205(truth, context.rng(ratio_index, 1, method_index), sensor=settings.sensor)
             entity = f"ift/{_key(ratio)}/{name}"
-            logged = name == "thesis_safeguarded"
+            logged = name in ("thesis_safeguarded", "identify")
 
             def on_experiment(i, data, entity=entity, logged=logged):
                 if logged or i == 0:

@@ -110,6 +110,15 @@ def test_every_method_lowers_J_from_the_thesis_initial_controller(u_m, method, s
     assert result.experiments == 6 * per_iteration
 
 
+def test_thesis_update_as_written_lowers_J_with_a_small_step(u_m):
+    """The 1:1 case of Table 3.1 as written (no safeguards) with gamma = 0.2 lowers J."""
+    rig = VirtualECP205(TRUTH, np.random.default_rng(6), sensor=SensorSettings(0.01, 16000))
+    result = tune(rig, RHO_THESIS_INITIAL, u_m, IFTSettings(method="thesis", iterations=6, step_size=0.2))
+    assert result.status == "completed"
+    assert result.J[-1] < 0.5 * result.J[0]
+    assert result.experiments == 6
+
+
 def test_diverging_run_keeps_its_best_iterate(u_m):
     """The thesis' update as written (no safeguards) from Table 3.2's initial PI: J explodes; the
     result keeps the best finite iterate instead of NaN."""

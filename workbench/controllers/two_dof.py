@@ -78,6 +78,23 @@ def reference_step(settings: TwoDOFSettings) -> ca.Function:
     return ca.Function("reference", [xm, um], [xm_next, u_M], ["x_m", "u_m"], ["x_m_next", "u_M"])
 
 
+def _lead_and_delay(settings: TwoDOFSettings, u_p, tail):
+    """Phase lead (eq. 3.25) and the optional delay after a control law.
+
+    ``tail`` holds their states, ``[previous u_p]`` and ``[torque held for the delay]``; returns the
+    applied torque and the next values of those states.
+    """
+    applied, nxt, i = u_p, [], 0
+    if settings.phase_lead:
+        applied = 2 * u_p - tail[0]
+        nxt.append(u_p)
+        i = 1
+    if settings.computation_delay:
+        nxt.append(applied)
+        applied = tail[i]
+    return applied, nxt
+
+
 @lru_cache(maxsize=None)
 def two_dof_step(settings: TwoDOFSettings) -> ca.Function:
     """One controller sample ``(xc, r, y, k) -> (xc_next, u)`` with ``k = [KP, KI, Kx1, Kx2, Kx3, KuM]``.
@@ -93,14 +110,8 @@ def two_dof_step(settings: TwoDOFSettings) -> ca.Function:
     xm_next, u_M = reference_step(settings)(xm, r)
     y_tilde = xm[0] - y
     u_p = k[0] * y_tilde + k[1] * x_int + ca.dot(k[2:5], xm) + k[5] * u_M
-    nxt = [xm_next, x_int + settings.Ts * y_tilde]
-    applied = u_p
-    if settings.phase_lead:
-        applied = 2 * u_p - xc[4]
-        nxt.append(u_p)
-    if settings.computation_delay:
-        nxt.append(applied)
-        applied = xc[-1]
+    applied, tail = _lead_and_delay(settings, u_p, xc[4:])
+    nxt = [xm_next, x_int + settings.Ts * y_tilde] + tail
     return ca.Function("two_dof", [xc, r, y, k], [ca.vertcat(*nxt), applied], ["xc", "r", "y", "q"], ["xc_next", "u"])
 
 
@@ -120,14 +131,8 @@ def feedback_step(settings: TwoDOFSettings) -> ca.Function:
     x_int = xc[0]
     y_tilde = -y  # no command: the error is -y
     u_p = w + k[0] * y_tilde + k[1] * x_int
-    nxt = [x_int + settings.Ts * y_tilde]
-    applied = u_p
-    if settings.phase_lead:
-        applied = 2 * u_p - xc[1]
-        nxt.append(u_p)
-    if settings.computation_delay:
-        nxt.append(applied)
-        applied = xc[-1]
+    applied, tail = _lead_and_delay(settings, u_p, xc[1:])
+    nxt = [x_int + settings.Ts * y_tilde] + tail
     return ca.Function("feedback", [xc, w, y, k], [ca.vertcat(*nxt), applied], ["xc", "r", "y", "q"], ["xc_next", "u"])
 
 
