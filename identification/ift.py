@@ -22,7 +22,7 @@ The update is eq. 3.48 with the diagonal ``R`` of eq. 3.50.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
@@ -32,7 +32,7 @@ from workbench.compile import compiled, evaluate
 from workbench.controllers.cgt import RHO_NAMES, gain_jacobian, gains_from_rho
 from workbench.controllers.two_dof import TwoDOFSettings, feedback_step, reference_step, two_dof_controller
 from workbench.errors import InputError
-from workbench.experiment import DiscreteController, Experiment, ExperimentData, _closed_loop_rollout
+from workbench.experiment import DiscreteController, Experiment, ExperimentData
 from workbench.plants.torsional import TwoMassParameters, two_mass_model
 
 METHODS = ("thesis", "oracle", "conventional", "identify")
@@ -70,7 +70,11 @@ def step3_M(rho) -> np.ndarray:
 
 @lru_cache(maxsize=8)
 def _regressor_function(settings: TwoDOFSettings, n: int) -> ca.Function:
-    """``(u_m (1 x N), y (1 x N)) -> (r (6 x N), y_m (1 x N))``: eq. 3.7's regressor along a record."""
+    """``(u_m (1 x N), y (1 x N)) -> (r (6 x N), y_m (1 x N))``: eq. 3.7's regressor along a record, compiled."""
+    return compiled(_regressor_symbolic(settings, n), key=f"{_regressor_symbolic(settings, 1).serialize()}|n={n}")
+
+
+def _regressor_symbolic(settings: TwoDOFSettings, n: int) -> ca.Function:
     xs = ca.SX.sym("xs", 4)
     um, y = ca.SX.sym("u_m"), ca.SX.sym("y")
     xm_next, u_M = reference_step(settings)(xs[:3], um)
@@ -81,8 +85,7 @@ def _regressor_function(settings: TwoDOFSettings, n: int) -> ca.Function:
     U = ca.MX.sym("u_m", 1, n)
     Y = ca.MX.sym("y", 1, n)
     _, out = step.mapaccum("regressors", n)(ca.DM.zeros(4), ca.vertcat(U, Y))
-    return compiled(ca.Function("ift_regressors", [U, Y], [out[:6, :], out[6, :]], ["u_m", "y"], ["r", "y_m"]),
-                    key=f"{step.serialize()}|{n}")
+    return ca.Function("ift_regressors", [U, Y], [out[:6, :], out[6, :]], ["u_m", "y"], ["r", "y_m"])
 
 
 def regressors(u_m, y, settings: TwoDOFSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -102,6 +105,11 @@ def loop_filter(signals: np.ndarray, plant, k, settings: TwoDOFSettings) -> np.n
 @lru_cache(maxsize=8)
 def _loop_filter_function(settings: TwoDOFSettings, n: int, channels: int) -> ca.Function:
     """Compiled ``(w (channels x N), p, k) -> (y (channels x N))``: the loop ``T_o`` on every row at once."""
+    return compiled(_loop_filter_symbolic(settings, n, channels),
+                    key=f"{_loop_filter_symbolic(settings, 1, channels).serialize()}|n={n}")
+
+
+def _loop_filter_symbolic(settings: TwoDOFSettings, n: int, channels: int) -> ca.Function:
     from workbench.simulation import zoh_matrices
 
     model = two_mass_model()
@@ -126,8 +134,7 @@ def _loop_filter_function(settings: TwoDOFSettings, n: int, channels: int) -> ca
     km = ca.MX.sym("k", 6)
     phi_p, gamma_p = zoh_matrices(model, settings.Ts)(p)
     _, Y = sample.mapaccum("loop_filter", n)(ca.DM.zeros(nz, channels), W, phi_p, gamma_p, model.matrices(p)[2], km)
-    return compiled(ca.Function("ift_loop_filter", [W, p, km], [Y], ["w", "p", "k"], ["y"]),
-                    key=f"{sample.serialize()}|{n}|{channels}")
+    return ca.Function("ift_loop_filter", [W, p, km], [Y], ["w", "p", "k"], ["y"])
 
 
 def loop_spectral_radius(plant, k, settings: TwoDOFSettings) -> float:
@@ -271,6 +278,12 @@ class IFTResult:
         The last experiment's record.
     first_data : ExperimentData
         The first experiment's record.
+    best_data : ExperimentData
+        The record of the best accepted iteration.
+    backoffs : int
+        Back-offs taken (safeguard ``backoff``).
+    final_step_size : float
+        ``gamma`` at the end (halved by each back-off).
     """
 
     history: list
@@ -282,6 +295,19 @@ class IFTResult:
     settings: IFTSettings
     first_data: ExperimentData = field(repr=False)
     last_data: ExperimentData = field(repr=False)
+    best_data: ExperimentData = field(repr=False, default=None)
+    backoffs: int = 0
+    final_step_size: float = float("nan")
+
+    @property
+    def accepted(self) -> list:
+        """The iterations whose experiment and gradient were used."""
+        return [h for h in self.history if not h.rejected]
+
+    @property
+    def J_accepted(self) -> np.ndarray:
+        """Measured cost of the accepted iterations."""
+        return np.array([h.J for h in self.accepted])
 
     @property
     def J(self) -> np.ndarray:
@@ -384,7 +410,8 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
     truth : TwoMassParameters, optional
         The true plant, for the ``oracle`` method.
     progress : callable, optional
-        ``progress(iteration, J, rho)`` after each update.
+        ``progress(iteration, J, rho, accepted)`` after each iteration, with the estimates its
+        experiment used.
     on_experiment : callable, optional
         ``on_experiment(iteration, data)`` with each iteration's main experiment.
 
@@ -400,38 +427,53 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
         raise InputError(f"rho0: expected 7 values {', '.join(RHO_NAMES)}, got {rho.size}")
     if settings.method == "oracle" and truth is None:
         raise InputError("the oracle method needs the true plant (truth=...)")
+    u_m = np.asarray(u_m, dtype=float).ravel()
     ctrl = settings.controller
     k = gains(rho)
     history, experiments, status = [], 0, "completed"
-    first = last = None
+    first = last = best_data = None
     gamma = settings.step_size
     guard = settings.safeguards
-    good = None  # (rho, k, step direction) of the last accepted iteration, for the back-off
+    good = None  # (rho, k, step direction, J) of the last accepted iteration, for the back-off
     backoffs = 0
     for iteration in range(settings.iterations):
-        failure, data, J = None, None, float("nan")
-        try:
-            data = rig.run_controller(two_dof_controller(k, ctrl), u_m)
-        except InputError:  # the rig returned NaN or inf
-            failure = "the closed loop on the rig went unstable"
-        experiments += 1
+        used_rho, used_k = rho.copy(), k.copy()
+        data, J, grad, R = None, float("nan"), None, None
+        failure = _before_experiment(rho, k, settings)
+        if failure is None:
+            try:
+                data = rig.run_controller(two_dof_controller(k, ctrl), u_m)
+            except InputError:  # the rig returned NaN or inf
+                failure = "the closed loop on the rig went unstable"
+            experiments += 1
         if data is not None:
+            if data.r is None:
+                data = replace(data, r=u_m)
             first = first or data
             last = data
             if on_experiment:
                 on_experiment(iteration, data)
             if settings.method == "identify":
                 rho[2:] = _identify_plant(data, rho, warm=good is not None)
-                J, grad, R, extra = gain_gradient(data, k, np.eye(6), ctrl, plant=plant_from_rho(rho))
-            else:
-                J, grad, R, extra = output_gradient(data, rho, settings, rig, truth)
-            experiments += extra
-            failure = _failure(rho, J, grad, R, history)
-            if failure is None and guard.backoff and good is not None and J > guard.backoff_factor * history[-1].J:
-                failure = f"J rose from {history[-1].J:.3g} to {J:.3g}"
+                used_rho = rho.copy()
+            J = cost(regressors(u_m, data.y, ctrl)[1], data.y)
+            failure = _after_experiment(J, history, good, guard)
+            if failure is None:  # only now the gradient (and conventional IFT's two extra experiments)
+                try:
+                    if settings.method == "identify":
+                        _, grad, R, extra = gain_gradient(data, k, np.eye(6), ctrl, plant=plant_from_rho(rho))
+                    else:
+                        _, grad, R, extra = output_gradient(data, rho, settings, rig, truth)
+                except InputError:
+                    failure, extra = "a gradient experiment went unstable on the rig", 2
+                experiments += extra
+                if failure is None and not (np.all(np.isfinite(grad)) and np.all(np.isfinite(R))):
+                    failure = "the gradient is not finite (the loop through which it is filtered is unstable)"
         if failure is not None:
-            history.append(IFTIteration(rho.copy(), float(J), np.full(rho.size, np.nan), experiments, k=k.copy(),
+            history.append(IFTIteration(used_rho, float(J), np.full(rho.size, np.nan), experiments, k=used_k,
                                         stable_estimate=False, rejected=True))
+            if progress:
+                progress(iteration, J, used_rho, False)
             if guard.backoff and good is not None and backoffs < 10:
                 # Back off: return to the last accepted estimates with half the step.
                 backoffs += 1
@@ -440,30 +482,41 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
                 continue
             status = f"diverged at iteration {iteration}: {failure}"
             break
-        history.append(IFTIteration(rho.copy(), J, grad, experiments, k=k.copy(),
-                                    stable_estimate=loop_is_stable(plant_from_rho(rho), k, ctrl)))
-        direction = grad / np.where(R > 0, R, 1.0)
-        good = (rho.copy(), k.copy(), direction)
-        rho, k = _update(rho, k, gamma * direction, settings, ctrl)
+        history.append(IFTIteration(used_rho, J, grad, experiments, k=used_k,
+                                    stable_estimate=loop_is_stable(plant_from_rho(used_rho), used_k, ctrl)))
+        if best_data is None or J < min(h.J for h in history[:-1] if not h.rejected):
+            best_data = data
         if progress:
-            progress(iteration, J, rho)
-    accepted = [h for h in history if not h.rejected and np.isfinite(h.J)]
+            progress(iteration, J, used_rho, True)
+        direction = grad / np.where(R > 0, R, 1.0)
+        good = (used_rho, used_k, direction, J)
+        rho, k = _update(rho, k, gamma * direction, settings, ctrl)
+    accepted = [h for h in history if not h.rejected]
     if not accepted:
         raise InputError(f"the initial controller failed on the rig ({status}): start from a stabilising controller")
     best = min(accepted, key=lambda h: h.J)
     return IFTResult(history=history, rho=rho, k=k, best=best, experiments=experiments, status=status,
-                     settings=settings, first_data=first, last_data=last)
+                     settings=settings, first_data=first, last_data=last, best_data=best_data, backoffs=backoffs,
+                     final_step_size=gamma)
 
 
-def _failure(rho, J, grad, R, history) -> str | None:
-    """Why an iteration cannot be used, or None."""
-    negative = [n for n, v in zip(RHO_NAMES[2:], rho[2:]) if not v > 0]
-    if negative:
-        return f"physical estimate(s) {', '.join(negative)} left the positive range"
+def _before_experiment(rho, k, settings: IFTSettings) -> str | None:
+    """Why the estimates must not be tried on the rig at all, or None."""
+    if settings.method != "identify":
+        negative = [n for n, v in zip(RHO_NAMES[2:], rho[2:]) if not v > 0]
+        if negative:
+            return f"physical estimate(s) {', '.join(negative)} left the positive range"
+    if not np.all(np.isfinite(k)):
+        return "the gains are not finite"
+    return None
+
+
+def _after_experiment(J: float, history: list, good, guard: Safeguards) -> str | None:
+    """Why a measured experiment cannot be used, or None (``good[3]``: the last accepted J)."""
     if not np.isfinite(J) or (history and J > 1e6 * history[0].J):
         return f"J = {J:.3g}"
-    if not (np.all(np.isfinite(grad)) and np.all(np.isfinite(R))):
-        return "the gradient is not finite (the loop through which it is filtered is unstable)"
+    if guard.backoff and good is not None and J > guard.backoff_factor * good[3]:
+        return f"J rose from {good[3]:.3g} to {J:.3g}"
     return None
 
 
@@ -538,44 +591,3 @@ def _apply_step(rho, step, guard: Safeguards, ctrl: TwoDOFSettings) -> tuple[np.
         step = step / 2
         halvings += 1
 
-
-def optimal_gains(truth: TwoMassParameters, u_m, k0, ctrl: TwoDOFSettings, max_nfev: int = 100):
-    """The gains minimising ``J`` on the noise-free true plant: what the controller structure can reach.
-
-    Levenberg-Marquardt on the tracking error with its exact Jacobian ``-T_o r`` (the oracle
-    gradient, exact without noise). Not an IFT method: it needs the true plant and runs offline.
-
-    Returns
-    -------
-    k : ndarray
-        Optimal gains (``KP, KI`` kept >= 0 only if the optimum has them so; unconstrained).
-    J : float
-        Its cost (eq. 3.27) on the noise-free loop.
-    """
-    from scipy.optimize import least_squares
-
-    u_m = np.asarray(u_m, dtype=float).ravel()
-    n = u_m.size
-    step = two_dof_controller(np.zeros(6), ctrl).step
-    loop = _closed_loop_rollout(two_mass_model(), step, ctrl.Ts, n, 0.0)
-    plant = truth.vector()
-    y_m = regressors(u_m, np.zeros(n), ctrl)[1]
-
-    def simulate(k):
-        yu, _ = evaluate(loop, np.zeros(3), np.zeros(ctrl.n_states), np.vstack([u_m, np.zeros(n)]), plant, k)
-        return yu[0]
-
-    def residual(k):
-        with np.errstate(over="ignore", invalid="ignore"):
-            e = y_m - simulate(k)
-        return np.where(np.isfinite(e), e, 1e10)
-
-    def jacobian(k):
-        r, _ = regressors(u_m, simulate(k), ctrl)
-        with np.errstate(over="ignore", invalid="ignore"):
-            jac = -loop_filter(r, plant, k, ctrl).T
-        return np.where(np.isfinite(jac), jac, 0.0)
-
-    solution = least_squares(residual, np.asarray(k0, dtype=float), jac=jacobian, method="lm", x_scale="jac",
-                             max_nfev=max_nfev)
-    return solution.x, cost(y_m, simulate(solution.x))

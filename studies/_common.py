@@ -15,6 +15,7 @@ import shutil
 import sys
 import tempfile
 import time
+import zlib
 from dataclasses import asdict, dataclass, field, is_dataclass
 from importlib import metadata
 from pathlib import Path
@@ -89,8 +90,13 @@ class StudyContext:
     started: float = field(default_factory=time.perf_counter)
 
     def rng(self, *key: int) -> np.random.Generator:
-        """A generator for one part of the study: the same ``seed`` and ``key`` give the same draws."""
-        return np.random.default_rng(np.random.SeedSequence([self.seed, *key]))
+        """A generator for one part of the study: the same ``seed`` and ``key`` give the same draws.
+
+        The study's name and the key's length enter the seed sequence, so different studies, and keys
+        such as ``(a, b)`` and ``(a, b, 0)``, draw independent streams.
+        """
+        tag = zlib.crc32(self.name.encode())
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(tag, len(key), *key)))
 
     def progress(self, message: str) -> None:
         """One progress line on stderr, with the elapsed time."""

@@ -19,15 +19,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from identification.ift import (IFTSettings, Safeguards, gains, loop_spectral_radius, optimal_gains,  # noqa: E402
+from identification.ift import (IFTSettings, Safeguards, gains, loop_is_stable, loop_spectral_radius,  # noqa: E402
                                 plant_from_rho, regressors, sensitivity, tune)
 from identification.two_mass import identify_two_mass  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
 from studies.ift_settings import SAFEGUARDS, THESIS_INITIAL_RHO, reference_command  # noqa: E402
 from studies.pem import THESIS_OPEN_LOOP, TABLE_OF_RATIO, _key  # noqa: E402
 from workbench.controllers.cgt import RHO_NAMES, identifiability  # noqa: E402
-from workbench.controllers.two_dof import TwoDOFSettings, two_dof_controller  # noqa: E402
-from workbench.errors import InputError  # noqa: E402
+from workbench.controllers.two_dof import TwoDOFSettings  # noqa: E402
 from workbench.experiment import SensorSettings, VirtualECP205  # noqa: E402
 from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters, transfer_function  # noqa: E402
 from workbench.signals import gaussian_plus_steps  # noqa: E402
@@ -103,11 +102,12 @@ def _by_name(rho) -> dict[str, float]:
     return dict(zip(RHO_NAMES, np.asarray(rho, dtype=float).tolist()))
 
 
-def _settled(J: np.ndarray, experiments_per_iteration: int, tolerance: float = 0.05) -> int:
-    """Experiments until J stays within ``tolerance`` of its final value."""
+def _settled(accepted: list, tolerance: float = 0.05) -> int:
+    """Experiments until the accepted J stays within ``tolerance`` of the last accepted one."""
+    J = np.array([h.J for h in accepted])
     outside = np.flatnonzero(np.abs(J - J[-1]) > tolerance * abs(J[-1]))
     first_inside = 0 if outside.size == 0 else outside[-1] + 1
-    return int((first_inside + 1) * experiments_per_iteration)
+    return int(accepted[first_inside].experiments)
 
 
 def run(context: StudyContext) -> dict:
@@ -146,25 +146,9 @@ def run(context: StudyContext) -> dict:
         for prefix in ("thesis_as_written", "thesis_step3_gradients"):
             results[prefix] = _best_step_size(results, prefix)
         open_loop = _open_loop_estimate(context, ratio_index, truth, settings)
-        # Where minimising J alone leads: LM on the noise-free true loop from the true CGT gains.
-        k_true = gains(np.concatenate([[0.05, 0.01], [truth.J1, truth.J2, truth.C1, truth.C2, truth.K1]]))
-        k_opt, J_opt = optimal_gains(truth, u_m, k_true, TwoDOFSettings())
-        J_opt_rig = _measured_cost(truth, k_opt, u_m, settings, context.rng(ratio_index, 3))
-        tables[table] = _thesis_table(table, rho0, results, open_loop)
+        tables[table] = _thesis_table(table, rho0, results, open_loop, truth)
         comparisons[f"Methods, inertia ratio {ratio}"] = _comparison(results, truth)
         ratio_checks, ratio_findings, ratio_extra = _assess(ratio, truth, results, iterations[ratio], settings, u_m)
-        radius = loop_spectral_radius(truth.vector(), k_opt, TwoDOFSettings())
-        ratio_extra["structure_optimum"] = {"gains": dict(zip(("KP", "KI", "Kx1", "Kx2", "Kx3", "KuM"), k_opt.tolist())),
-                                            "J_noise_free": J_opt, "J_on_the_noisy_rig": J_opt_rig,
-                                            "loop_spectral_radius": radius, "cgt_gains_of_truth": k_true.tolist()}
-        ratio_findings.append(
-            f"{ratio}: the best the six gains can do on this command (noise-free true loop, Levenberg-Marquardt "
-            f"from the true plant's CGT gains) is J = {J_opt:.3g} ({J_opt_rig:.3g} measured on the noisy rig; loop "
-            f"spectral radius {radius:.4f}), with KP = {k_opt[0]:.4g}, KI = {k_opt[1]:.3g} and feedforward gains "
-            f"{', '.join(f'{v:.3g}' for v in k_opt[2:])} against the true plant's CGT gains "
-            f"{', '.join(f'{v:.3g}' for v in k_true[2:])}. Unconstrained, J rewards gains at the edge of "
-            "stability, where measurement noise makes them fail: a tuning method needs the stability safeguards, "
-            "and the J-optimal feedforward is not eq. 3.17's.")
         checks += ratio_checks
         findings += ratio_findings
         extra[ratio] = ratio_extra
@@ -180,23 +164,12 @@ def run(context: StudyContext) -> dict:
             "findings": findings, "extra": extra}
 
 
-def _measured_cost(truth, k, u_m, settings, rng) -> float:
-    """``J`` of the gains ``k`` measured on a noisy virtual rig (NaN if the loop blows up)."""
-    rig = VirtualECP205(truth, rng, sensor=settings.sensor)
-    try:
-        data = rig.run_controller(two_dof_controller(k, TwoDOFSettings()), u_m)
-    except InputError:
-        return float("nan")
-    _, y_m = regressors(data.r, data.y, TwoDOFSettings())
-    return float(0.5 * np.mean((y_m - data.y) ** 2))
-
-
 def _best_step_size(results: dict, prefix: str):
     """The run of ``prefix`` with the lowest final J among those that completed (else the lowest best J)."""
     runs = {name: r for name, r in results.items() if name.startswith(prefix + "_gamma_")}
     completed = {n: r for n, r in runs.items() if r.status == "completed"}
     pool = completed or runs
-    return pool[min(pool, key=lambda n: pool[n].J[-1] if completed else pool[n].best.J)]
+    return pool[min(pool, key=lambda n: pool[n].J_accepted[-1] if completed else pool[n].best.J)]
 
 
 def _open_loop_estimate(context, ratio_index, truth, settings) -> np.ndarray:
@@ -208,14 +181,35 @@ def _open_loop_estimate(context, ratio_index, truth, settings) -> np.ndarray:
     return result.x if result.success else np.full(5, np.nan)
 
 
-def _thesis_table(table: str, rho0, results: dict, open_loop: np.ndarray) -> dict:
+def _converged(result, truth: TwoMassParameters) -> dict:
+    """Final estimates by name, or None for each when the run did not converge to a stabilising controller
+    (diverged, or its last controller is unstable on the true plant): no number is shown as converged that
+    is not."""
+    if not _converged_ok(result, truth):
+        return dict.fromkeys(RHO_NAMES)
+    return _by_name(result.rho)
+
+
+def _converged_ok(result, truth: TwoMassParameters) -> bool:
+    return result.status == "completed" and _stabilises(result.accepted[-1].k, truth)
+
+
+def _stabilises(k, truth: TwoMassParameters) -> bool:
+    """Whether gains ``k`` give a loop around the true plant that is not unstable (as :func:`loop_is_stable`)."""
+    return bool(np.all(np.isfinite(k))) and loop_is_stable(truth.vector(), k, TwoDOFSettings())
+
+
+def _true_radius(k, truth: TwoMassParameters) -> float:
+    """Spectral radius of the loop that gains ``k`` close around the true plant (virtual rigs only)."""
+    return loop_spectral_radius(truth.vector(), k, TwoDOFSettings())
+
+
+def _thesis_table(table: str, rho0, results: dict, open_loop: np.ndarray, truth: TwoMassParameters) -> dict:
     initial = _by_name(rho0)
-    written = results["thesis_as_written"]
-    written_rho = written.rho if written.status == "completed" else written.best.rho
     columns = {
-        "converged": _by_name(written_rho),
-        "converged_safeguarded": _by_name(results["thesis_safeguarded"].rho),
-        "converged_identify": _by_name(results["identify"].rho),
+        "converged": _converged(results["thesis_as_written"], truth),
+        "converged_safeguarded": _converged(results["thesis_safeguarded"], truth),
+        "converged_identify": _converged(results["identify"], truth),
     }
     rows = {}
     for row in TABLE_ROWS:
@@ -229,17 +223,22 @@ def _thesis_table(table: str, rho0, results: dict, open_loop: np.ndarray) -> dic
 
 
 def _comparison(results: dict, truth: TwoMassParameters) -> dict:
-    columns = ["status", "experiments", "J first", "J final", "J best", "experiments to within 5 % of final J",
-               "max |relative error| of physical estimates", "KP final", "KI final"]
+    columns = ["status", "experiments", "rejected iterations", "back-offs", "final gamma", "J first", "J last accepted",
+               "J best", "experiments to within 5 % of the last J", "experiments with an unstable loop (true plant)",
+               "last controller stabilises the true plant", "max |relative error| of physical estimates",
+               "KP final", "KI final"]
     rows = {}
     for name, result in results.items():
         if name in ("thesis_as_written", "thesis_step3_gradients"):
             name = f"{name} (reported: gamma {result.settings.step_size:g})"
-        per_iteration = 3 if result.settings.method == "conventional" else 1
-        final = result.rho if result.status == "completed" else result.best.rho
+        accepted = result.accepted
+        final = accepted[-1].rho
         error = np.max(np.abs(plant_from_rho(final) / truth.vector() - 1))
-        rows[name] = [result.status, result.experiments, result.J[0], result.J[-1], result.best.J,
-                      _settled(result.J, per_iteration), float(error), float(final[0]), float(final[1])]
+        unstable = sum(not _stabilises(h.k, truth) for h in result.history)
+        rows[name] = [result.status, result.experiments, len(result.history) - len(accepted), result.backoffs,
+                      result.final_step_size, accepted[0].J, accepted[-1].J, result.best.J, _settled(accepted),
+                      unstable, _stabilises(accepted[-1].k, truth), float(error), float(final[0]),
+                      float(final[1])]
     return {"columns": columns, "rows": rows}
 
 
@@ -247,63 +246,79 @@ def _assess(ratio, truth, results, n_iterations, settings, u_m):
     checks, findings = [], []
     written, guarded = results["thesis_as_written"], results["thesis_safeguarded"]
     oracle, identify = results["oracle"], results["identify"]
-    error = lambda rho: float(np.max(np.abs(plant_from_rho(rho) / truth.vector() - 1)))
-    checks.append(check(f"{ratio}: thesis' update as written runs to the end", written.status, "completed",
-                        written.status == "completed"))
-    checks.append(check(f"{ratio}: thesis (safeguarded) identifies all five parameters", error(guarded.rho),
-                        "max relative error < 5 %", error(guarded.rho) < 0.05))
-    checks.append(check(f"{ratio}: tune-and-identify: parameters within 2 %", error(identify.rho), "< 2 %",
-                        error(identify.rho) < 0.02))
-    ratio_J = identify.J[-1] / oracle.J[-1]
-    checks.append(check(f"{ratio}: tune-and-identify: final J / oracle final J", float(ratio_J), "<= 1.10",
+    last = {name: r.accepted[-1] for name, r in results.items()}
+    error = lambda name: float(np.max(np.abs(plant_from_rho(last[name].rho) / truth.vector() - 1)))
+    stabilising = {name: _converged_ok(r, truth) for name, r in results.items()}
+    checks.append(check(f"{ratio}: thesis' update as written converges to a stabilising controller",
+                        f"{written.status}; last controller stabilises the true plant: {stabilising['thesis_as_written']}",
+                        "completed and stabilising", stabilising["thesis_as_written"]))
+    checks.append(check(f"{ratio}: thesis (safeguarded) identifies all five parameters", error("thesis_safeguarded"),
+                        "max relative error < 5 %", error("thesis_safeguarded") < 0.05))
+    checks.append(check(f"{ratio}: tune-and-identify: parameters within 2 %", error("identify"), "< 2 %",
+                        error("identify") < 0.02))
+    ratio_J = last["identify"].J / last["oracle"].J
+    checks.append(check(f"{ratio}: tune-and-identify: last J / oracle's last J", float(ratio_J), "<= 1.10",
                         ratio_J <= 1.10))
-    checks.append(check(f"{ratio}: tune-and-identify experiments", identify.experiments, f"<= {n_iterations}",
-                        identify.experiments <= n_iterations))
-    # Identifiability at the safeguarded estimate: the controller map k(rho) and the cost's curvature.
-    report = identifiability(guarded.rho)
-    psi = sensitivity(guarded.last_data, guarded.rho, guarded.settings)
-    gauss_newton = psi.T @ psi / psi.shape[0]
-    scale = np.abs(guarded.rho)
-    scaled = gauss_newton * np.outer(scale, scale)
-    singular = np.linalg.svd(scaled, compute_uv=False)
-    checks.append(check(f"{ratio}: rank of M = dk/drho at the safeguarded estimate", report["rank"], "6 of 7",
+    # Identifiability at the safeguarded method's best iterate, with that iterate's own record.
+    best = guarded.best
+    report = identifiability(best.rho)
+    psi = sensitivity(guarded.best_data, best.rho, guarded.settings)
+    scale = np.abs(best.rho)
+    singular = np.linalg.svd(psi.T @ psi / psi.shape[0] * np.outer(scale, scale), compute_uv=False)
+    checks.append(check(f"{ratio}: rank of M = dk/drho at the safeguarded best iterate", report["rank"], "6 of 7",
                         report["rank"] == 6))
-    outcomes = "; ".join(f"gamma {r.settings.step_size:g}: {r.status}" for n, r in results.items()
-                         if n.startswith("thesis_as_written_gamma_"))
+    outcomes = "; ".join(f"gamma {r.settings.step_size:g}: {r.status}"
+                         + ("" if r.status != "completed" else
+                            f", last controller {'stabilises' if stabilising[n] else 'does NOT stabilise'} the true plant")
+                         for n, r in results.items() if n.startswith("thesis_as_written_gamma_"))
+    unstable_runs = sum(not _stabilises(h.k, truth) for h in written.history)
     findings.append(
         f"{ratio}: the thesis' update as written (diagonal R, no safeguards): {outcomes}. Reported: gamma "
-        f"{written.settings.step_size:g}, J {written.J[0]:.3g} -> {written.J[-1]:.3g}, physical estimates off by up to "
-        f"{100 * error(written.rho if written.status == 'completed' else written.best.rho):.0f} %. With its printed "
-        f"Step-3 gradients (gamma {results['thesis_step3_gradients'].settings.step_size:g}): "
-        f"'{results['thesis_step3_gradients'].status}', final J {results['thesis_step3_gradients'].J[-1]:.3g}.")
+        f"{written.settings.step_size:g}, J {written.accepted[0].J:.3g} -> {last['thesis_as_written'].J:.3g} (last "
+        f"accepted), {unstable_runs} of {len(written.history)} experiments ran with a controller that does not "
+        f"stabilise the true plant (a slow divergence inside 150 s is not caught by J), physical estimates off by up "
+        f"to {100 * error('thesis_as_written'):.0f} %.")
     findings.append(
         f"{ratio}: with safeguards (KP, KI >= 0, stability of the estimated loop with step halving, 20 % trust "
-        f"region, back-off on a failed experiment) the thesis' method reached J = {guarded.J[-1]:.3g} (oracle {oracle.J[-1]:.3g}) but its physical "
-        f"estimates are off by up to {100 * error(guarded.rho):.0f} % (K1 {guarded.rho[6]:.3g} against "
-        f"{truth.K1:.3g}): minimising J does not identify the plant. M has rank {report['rank']} (the gains fix "
-        f"four combinations of five parameters), and the J-optimal gains are not the CGT gains of the true "
-        "plant: the phase lead and the truncated Taylor series shift them, so J pulls the estimates off the truth.")
+        f"region, back-off on a failed experiment: {guarded.backoffs} back-offs, gamma ending at "
+        f"{guarded.final_step_size:.3g}) the thesis' method ended at J = {last['thesis_safeguarded'].J:.3g} (best "
+        f"{guarded.best.J:.3g}; oracle {last['oracle'].J:.3g}) but its physical estimates are off by up to "
+        f"{100 * error('thesis_safeguarded'):.0f} % (K1 {last['thesis_safeguarded'].rho[6]:.3g} against "
+        f"{truth.K1:.3g}): minimising J does not identify the plant. M has rank {report['rank']} (the gains fix four "
+        "combinations of five parameters), and the J-optimal gains are not the CGT gains of the true plant (next "
+        "finding), so J pulls the estimates off the truth.")
+    k_true = gains(np.concatenate([[0.0, 0.0], [truth.J1, truth.J2, truth.C1, truth.C2, truth.K1]]))
+    findings.append(
+        f"{ratio}: the feedforward gains tune-and-identify settled on (with the plant identified to "
+        f"{100 * error('identify'):.2f} %) are Kx1..KuM = {', '.join(f'{v:.3g}' for v in last['identify'].k[2:])}; "
+        f"the true plant's CGT gains (eq. 3.17) are {', '.join(f'{v:.3g}' for v in k_true[2:])}. The phase lead and "
+        "the discretisation make the J-optimal feedforward differ from 1/G's Taylor coefficients, most in Kx3 and KuM.")
     ranges = ", ".join(f"{n} {lo:.2g} to {hi:.2g}" for n, (lo, hi) in report["parameter_range"].items())
     findings.append(
         f"{ratio}: what the thesis' method can identify: the gains fix only "
-        f"{', '.join(report['determined'])} (at the safeguarded estimate: "
+        f"{', '.join(report['determined'])} (at the safeguarded best iterate: "
         f"{', '.join(f'{v:.3g}' for v in report['determined'].values())}); no single physical parameter is "
         f"determined. Along the null direction of M (per +1 kg m^2 of J2: "
         f"{', '.join(f'{n} {v:+.3g}' for n, v in report['null_direction_physical'].items())}) an exact family of "
         f"plants gives the same controller, spanning {ranges}.")
     findings.append(
-        f"{ratio}: Gauss-Newton matrix of J at the safeguarded estimate (scaled to relative parameters): "
+        f"{ratio}: Gauss-Newton matrix of J at the safeguarded best iterate (scaled to relative parameters): "
         f"singular values {', '.join(f'{v:.2e}' for v in singular)}; the smallest two are "
         f"{singular[-1] / singular[0]:.1e} and {singular[-2] / singular[0]:.1e} of the largest.")
+    tail = np.array([h.J for h in oracle.accepted[-10:]])
+    still_falling = bool(tail[-1] < 0.95 * tail[0])
     findings.append(
         f"{ratio}: tune-and-identify (PEM on each closed-loop record, IFT of the six gains through the identified "
-        f"loop) reached parameters within {100 * error(identify.rho):.2f} % and J = {identify.J[-1]:.3g} "
-        f"({ratio_J:.2f} x the oracle's) in {identify.experiments} experiments.")
+        f"loop) reached parameters within {100 * error('identify'):.2f} % and J = {last['identify'].J:.3g} "
+        f"({ratio_J:.2f} x the oracle's) in {identify.experiments} experiments. The oracle, filtering through the "
+        f"true loop with the thesis' diagonal-R update, {'was still falling over its last 10 iterations' if still_falling else 'had levelled off'}, "
+        "so it is a reference for the update rule, not for what the six gains can reach.")
     extra = {
         "command": {"amplitude_rad_s": settings.amplitude, "hold_time_s": settings.hold_time,
                     "reason": "random steps at ECP 205 speeds: persistently exciting and like the thesis' "
                               "repetitive velocity tasks; the thesis does not give u_m"},
-        "identifiability_at_safeguarded_estimate": {
+        "identifiability_at_safeguarded_best_iterate": {
+            "rho": best.rho.tolist(),
             "rank_M": report["rank"], "singular_values_M": report["singular_values"],
             "null_direction_relative": report["null_direction_relative"],
             "null_direction_physical": report["null_direction_physical"],
@@ -312,7 +327,11 @@ def _assess(ratio, truth, results, n_iterations, settings, u_m):
             "gauss_newton_singular_values_relative": singular.tolist(),
         },
         "J_per_iteration": {name: r.J.tolist() for name, r in results.items()},
+        "rejected_per_iteration": {name: [h.rejected for h in r.history] for name, r in results.items()},
         "rho_per_iteration": {name: r.rho_history.tolist() for name, r in results.items()},
+        "true_loop_spectral_radius_per_iteration": {
+            name: [_true_radius(h.k, truth) if np.all(np.isfinite(h.k)) else None for h in r.history]
+            for name, r in results.items()},
         "u_m_rms": float(np.sqrt(np.mean(u_m**2))),
     }
     return checks, findings, extra
@@ -325,11 +344,9 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     # J per iteration (Fig. 3.13 / 3.20)
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for name, result in results.items():
-        per_iteration = 3 if result.settings.method == "conventional" else 1
-        accepted = np.array([np.nan if h.rejected or not np.isfinite(h.J) else h.J for h in result.history])
-        accepted[accepted > 1e3 * result.J[0]] = np.nan  # a diverged experiment would flatten the plot
-        ax.semilogy(np.arange(1, len(accepted) + 1) * per_iteration, accepted, marker=".", label=name)
-    ax.set_xlabel("experiments")
+        accepted = result.accepted
+        ax.semilogy([h.experiments for h in accepted], [h.J for h in accepted], marker=".", label=name)
+    ax.set_xlabel("experiments (accepted iterations)")
     ax.set_ylabel("J (rad/s)^2")
     ax.set_title(f"Fig. {numbers[4]} (regenerated): performance index, inertia ratio {ratio}")
     ax.grid(alpha=0.3, which="both")

@@ -72,7 +72,8 @@ def test_oracle_with_safeguards_lowers_J_and_writes_every_field(oracle_run):
     np.testing.assert_allclose([result["gains_final"][n] for n in GAIN_NAMES[2:]], ideal, rtol=1e-9)
     assert result["gains_final"]["KP"] == result["rho_final"]["KP"]
     assert result["settings"]["safeguards"] == {"project_gains": True, "kp_max": None, "stability_check": True,
-                                                "max_relative_step": 0.2}
+                                                "max_relative_step": 0.2, "backoff": True, "backoff_factor": 2.0}
+    assert result["rejected"] == [False] * 3 and result["backoffs"] == 0
     assert result["settings"]["iterations"] == 3 and result["settings"]["duration"] == 10.0
     assert result["settings"]["step_size"] == 0.5
     assert result["seed"] == 0 and result["truth"] == THESIS_RATIO_1_1.as_dict()

@@ -125,7 +125,8 @@ def test_diverging_run_keeps_its_best_iterate(u_m):
     result = tune(noise_free_rig(), RHO0, u_m, IFTSettings(method="thesis", iterations=30))
     assert result.status.startswith("diverged")
     assert np.isfinite(result.best.J)
-    assert result.best.J == min(h.J for h in result.history if np.isfinite(h.J))
+    assert result.best.J == min(h.J for h in result.history if not h.rejected)
+    assert not result.best.rejected
 
 
 def test_bad_settings():

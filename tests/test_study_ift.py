@@ -21,12 +21,22 @@ def ift_quick(tmp_path_factory):
 
 
 def test_tables_hold_the_thesis_columns_beside_ours(ift_quick):
+    """Converged cells are numbers exactly when the run converged to a controller that stabilises the
+    true plant; otherwise they are empty, never the initial or a diverged iterate."""
     result = json.loads((ift_quick / "result.json").read_text())
-    for table in ("3.1", "3.2"):
+    for table, ratio in (("3.1", "1:1"), ("3.2", "1:3")):
+        comparison = result["comparisons"][f"Methods, inertia ratio {ratio}"]
+        columns = comparison["columns"]
+        rows = {name.split(" (reported")[0]: dict(zip(columns, values)) for name, values in comparison["rows"].items()}
+        for column, method in (("converged", "thesis_as_written"), ("converged_safeguarded", "thesis_safeguarded"),
+                               ("converged_identify", "identify")):
+            ok = rows[method]["status"] == "completed" and rows[method]["last controller stabilises the true plant"]
+            for row in TABLE_ROWS:
+                entry = result["tables"][table][row][column]
+                assert entry["thesis"] == THESIS_CONVERGED[table][row]
+                assert isinstance(entry["ours"], float) if ok else entry["ours"] is None
         for row in TABLE_ROWS:
             entry = result["tables"][table][row]
-            assert entry["converged"]["thesis"] == THESIS_CONVERGED[table][row]
-            assert isinstance(entry["converged"]["ours"], float)
             assert entry["initial"]["ours"] == entry["initial"]["thesis"]  # we start where the thesis starts
 
 

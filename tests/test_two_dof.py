@@ -132,7 +132,7 @@ def test_ideal_feedforward_tracks_slow_references_and_not_fast_ones():
     assert fast > 5 * slow
 
 
-@pytest.mark.parametrize("kwargs, field", [({"Ts": 0}, "Ts"), ({"Td": -1}, "Td"), ({"Td": 0.001}, "Td")])
+@pytest.mark.parametrize("kwargs, field", [({"Ts": 0}, "Ts"), ({"Td": -1}, "Td"), ({"Td": 0.0045}, "Td")])
 def test_bad_settings_name_the_field(kwargs, field):
     with pytest.raises(InputError, match=field):
         TwoDOFSettings(**kwargs)

@@ -302,23 +302,24 @@ def _tune(args) -> int:
 
     print(f"IFT, method {args.method}, ratio {args.ratio}: {iterations} iterations of {args.duration:g} s on a "
           f"virtual ECP 205 with the {plant_label}, seed {args.seed}", file=sys.stderr)
-    used = [rho0]  # the estimates of the experiment whose J is reported (tune passes the updated ones)
 
-    def progress(iteration, J, rho):
-        print(f"iteration {iteration:4d}  J = {J:.6g}  KP = {used[0][0]:.6g}  KI = {used[0][1]:.6g}", file=sys.stderr)
-        used[0] = np.array(rho, dtype=float)
+    def progress(iteration, J, rho, accepted):
+        note = "" if accepted else "  (rejected)"
+        print(f"iteration {iteration:4d}  J = {J:.6g}  KP = {rho[0]:.6g}  KI = {rho[1]:.6g}{note}", file=sys.stderr)
 
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # a diverging run is reported by status
         result = tune(rig, rho0, u_m, settings, truth=truth if args.method == "oracle" else None, progress=progress)
 
-    J = result.J
+    J = result.J_accepted
     best_iteration = next(i for i, h in enumerate(result.history) if h is result.best)
     diverged = result.status.startswith("diverged")
     per_iteration = 3 if args.method == "conventional" else 1
     print(f"status: {result.status}")
     print(f"experiments: {result.experiments} ({per_iteration} per iteration)")
-    print(f"J (eq. 3.27): initial {J[0]:.6g}, final {J[-1]:.6g} (iteration {J.size - 1}), "
-          f"best {result.best.J:.6g} at iteration {best_iteration}")
+    rejected = sum(h.rejected for h in result.history)
+    print(f"J (eq. 3.27) of the accepted iterations: initial {J[0]:.6g}, final {J[-1]:.6g}, "
+          f"best {result.best.J:.6g} at iteration {best_iteration}; {rejected} iteration(s) rejected, "
+          f"{result.backoffs} back-off(s), final step size {result.final_step_size:g}")
     width = max(map(len, RHO_NAMES))
     blocks = [("final estimates (after the last update)", result.rho)]
     if diverged:
@@ -327,15 +328,16 @@ def _tune(args) -> int:
         print(f"{title}:")
         for name, value, unit in zip(RHO_NAMES, rho, RHO_UNITS):
             print(f"  {name:<{width}} = {value:<12.6g} {unit}")
-    # 'identify' tunes the gains directly (not through k(rho)); the gains after its last update are
-    # not kept by IFTResult, so only the measured ones (best) are reported for it.
     gains_final = _named(GAIN_NAMES, result.k)
     payload = {
         "method": args.method,
         "ratio": args.ratio,
         "status": result.status,
         "experiments": result.experiments,
-        "J": [_finite_or_none(v) for v in J],
+        "J": [_finite_or_none(h.J) for h in result.history],
+        "rejected": [h.rejected for h in result.history],
+        "backoffs": result.backoffs,
+        "final_step_size": result.final_step_size,
         "J_best": _finite_or_none(result.best.J),
         "best_iteration": best_iteration,
         "rho_initial": _named(RHO_NAMES, rho0),
@@ -350,7 +352,8 @@ def _tune(args) -> int:
             "controller_gradient": settings.controller_gradient,
             "safeguards": {"project_gains": safeguards.project_gains, "kp_max": _finite_or_none(safeguards.kp_max),
                            "stability_check": safeguards.stability_check,
-                           "max_relative_step": safeguards.max_relative_step},
+                           "max_relative_step": safeguards.max_relative_step, "backoff": safeguards.backoff,
+                           "backoff_factor": safeguards.backoff_factor},
             "controller": {"Ts": controller.Ts, "Td": controller.Td, "phase_lead": controller.phase_lead,
                            "computation_delay": controller.computation_delay},
             "duration": args.duration,

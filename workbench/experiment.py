@@ -166,7 +166,14 @@ def quantise(y, resolution: float):
 
 @lru_cache(maxsize=16)
 def _closed_loop_rollout(model: LinearStateSpaceModel, step: ca.Function, Ts: float, n: int, resolution: float):
-    """One compiled call for a whole closed-loop experiment.
+    """:func:`_closed_loop_function`, compiled; cached on disk under the serialisation of its one-sample
+    version (everything but ``n``), which is cheap to compute and covers every part it is built from."""
+    return compiled(_closed_loop_function(model, step, Ts, n, resolution),
+                    key=f"{_closed_loop_function(model, step, Ts, 1, resolution).serialize()}|n={n}")
+
+
+def _closed_loop_function(model: LinearStateSpaceModel, step: ca.Function, Ts: float, n: int, resolution: float):
+    """One call for a whole closed-loop experiment.
 
     Inputs ``x0, xc0, r (1 x N), noise (1 x N), p, q``; outputs ``y_measured (1 x N)``,
     ``u (1 x N)``, ``x (nx x N)``.
@@ -193,9 +200,8 @@ def _closed_loop_rollout(model: LinearStateSpaceModel, step: ca.Function, Ts: fl
     phi_p, gamma_p = zoh_matrices(model, Ts)(p)
     c_p = model.matrices(p)[2]
     _, measured, states = roll(ca.vertcat(x0, xc0), rn, phi_p, gamma_p, c_p, qm)
-    return compiled(ca.Function("closed_loop_experiment", [x0, xc0, rn, p, qm], [measured, states],
-                                ["x0", "xc0", "rn", "p", "q"], ["yu", "x"]),
-                    key="|".join([model.f.serialize(), step.serialize(), repr(Ts), str(n), repr(resolution)]))
+    return ca.Function("closed_loop_experiment", [x0, xc0, rn, p, qm], [measured, states],
+                       ["x0", "xc0", "rn", "p", "q"], ["yu", "x"])
 
 
 class VirtualECP205:

@@ -180,8 +180,9 @@ def _compiled_experiment(model: StateSpaceModel, Ts: float, n_samples: int, meth
     # CVODES is a plugin call: generated C cannot inline it, keep it in the virtual machine.
     if method == "cvodes":
         return fun
-    return compiled(fun, key="|".join([model.f.serialize(), model.h.serialize(), repr(Ts), str(n_samples), method,
-                                       str(substeps)]))
+    # Disk-cache key: the one-sample version of the same experiment (cheap) plus the length.
+    one_sample = experiment_function(model, Ts, 1, method, substeps).serialize()
+    return compiled(fun, key=f"{one_sample}|n={n_samples}")
 
 
 def simulate(

@@ -53,8 +53,8 @@ class TwoDOFSettings:
     def __post_init__(self):
         require_positive("Ts", self.Ts, "s")
         require_positive("Td", self.Td, "s")
-        if self.Td <= self.Ts / 3:
-            raise InputError(f"Td must exceed Ts/3 = {self.Ts / 3:g} s for a stable delta-operator input generator, "
+        if self.Td <= self.Ts / 2:  # forward Euler puts the generator's triple pole at z = 1 - Ts/Td
+            raise InputError(f"Td must exceed Ts/2 = {self.Ts / 2:g} s for a stable delta-operator input generator, "
                              f"got {self.Td!r}")
 
     @property
