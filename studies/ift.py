@@ -57,7 +57,8 @@ class IFTStudySettings:
         eq. 3.50.
     thesis_step_sizes : tuple of float
         The thesis gives no ``gamma``: its method as written runs with each, and the table reports the
-        one that ends with the lowest ``J`` among the runs that completed (all are in result.json).
+        one that ends with the lowest ``J`` among the runs that converged to a controller stabilising the
+        true plant (all runs are in the comparison table and result.json).
     iterations : dict
         Per inertia ratio; the thesis' 40 (1:1) and 70 (1:3).
     sensor : SensorSettings
@@ -144,7 +145,7 @@ def run(context: StudyContext) -> dict:
             context.progress(f"{ratio} {name}: {result.status}, {result.experiments} experiments, "
                              f"J {result.J[0]:.3g} -> {result.J[-1]:.3g}")
         for prefix in ("thesis_as_written", "thesis_step3_gradients"):
-            results[prefix] = _best_step_size(results, prefix)
+            results[prefix] = _best_step_size(results, prefix, truth)
         open_loop = _open_loop_estimate(context, ratio_index, truth, settings)
         tables[table] = _thesis_table(table, rho0, results, open_loop, truth)
         comparisons[f"Methods, inertia ratio {ratio}"] = _comparison(results, truth)
@@ -164,12 +165,14 @@ def run(context: StudyContext) -> dict:
             "findings": findings, "extra": extra}
 
 
-def _best_step_size(results: dict, prefix: str):
-    """The run of ``prefix`` with the lowest final J among those that completed (else the lowest best J)."""
+def _best_step_size(results: dict, prefix: str, truth: TwoMassParameters):
+    """The run of ``prefix`` with the lowest last J among those that converged to a controller stabilising
+    the true plant; failing that, among those that completed; failing that, the lowest best J."""
     runs = {name: r for name, r in results.items() if name.startswith(prefix + "_gamma_")}
+    converged = {n: r for n, r in runs.items() if _converged_ok(r, truth)}
     completed = {n: r for n, r in runs.items() if r.status == "completed"}
-    pool = completed or runs
-    return pool[min(pool, key=lambda n: pool[n].J_accepted[-1] if completed else pool[n].best.J)]
+    pool = converged or completed or runs
+    return pool[min(pool, key=lambda n: pool[n].J_accepted[-1] if (converged or completed) else pool[n].best.J)]
 
 
 def _open_loop_estimate(context, ratio_index, truth, settings) -> np.ndarray:
