@@ -60,5 +60,14 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~10 s",
             module="studies.ift",
         ),
+        StudyInfo(
+            name="stribeck",
+            title="Polynomial (linearly parameterised) Stribeck approximator by least squares, orders 1-10, with "
+                  "shape-constrained and exponential NLP fits",
+            regenerates=("Table 5.2 'LS/True'", "Fig 5.10"),
+            runtime_full="~5 s",
+            runtime_quick="~3 s",
+            module="studies.stribeck",
+        ),
     )
 }

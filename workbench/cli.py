@@ -6,6 +6,8 @@
     Run studies; each writes ``DIR/<study>/{result.json, table.md, *.png, recording.rrd}``.
 ``workbench identify torsional --data FILE.csv [--json OUT] [--initial J1=..,..] [--noise-model M] [--seed N]``
     Grey-box identification of a two-mass drive from a ``t,u,y`` CSV record.
+``workbench identify stribeck --data FILE.csv [--order N] [--range VMIN:VMAX] [--json OUT]``
+    Least-squares polynomial Stribeck approximator (thesis eq. 5.15) from a ``v,f`` CSV record.
 ``workbench tune ift --ratio 1:1|1:3 --method M [--iterations N] [--plant PARAMS.json] [--initial KP=..,..] [--json OUT] ...``
     Iterative feedback tuning of the CGT 2DOF controller on a virtual ECP 205 (thesis 3.4-3.5).
 
@@ -59,8 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--spawn", action="store_true", help="also stream each recording to a Rerun viewer")
 
     ident = sub.add_parser("identify", help="identify a plant from measured data")
-    ident.add_argument("plant", choices=["torsional"], help="plant structure (two-mass torsional drive)")
-    ident.add_argument("--data", type=Path, required=True, help="CSV with columns t (s), u (N m), y (rad/s)")
+    ident.add_argument("plant", choices=["torsional", "stribeck"],
+                       help="torsional: two-mass torsional drive; stribeck: polynomial Stribeck curve (eq. 5.15)")
+    ident.add_argument("--data", type=Path, required=True,
+                       help="CSV with columns t (s), u (N m), y (rad/s) (torsional) or v (m/s), f (N) (stribeck)")
     ident.add_argument("--json", type=Path, help="write the estimates as JSON here")
     ident.add_argument("--initial", default="", help="initial guesses, e.g. J1=2e-3,C1=1e-3 (the rest from the data)")
     ident.add_argument("--plot", type=Path, help="write compare and residual figures to this PNG stem")
@@ -68,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--initial-state", default="estimate", choices=["estimate", "zero"])
     ident.add_argument("--max-nfev", type=int, default=200, help="largest number of model evaluations per start (default 200)")
     ident.add_argument("--seed", type=_seed, default=0, help="accepted for uniformity; the method draws no random numbers")
+    ident.add_argument("--order", type=_stribeck_order, help="stribeck: order n of eq. 5.15, 1..20 (default 4)")
+    ident.add_argument("--range", dest="v_range", type=_velocity_range, metavar="VMIN:VMAX",
+                       help="stribeck: fit only samples with VMIN <= |v| <= VMAX (m/s; default all)")
 
     tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
     tune.add_argument("algorithm", choices=["ift"], help="tuning method (iterative feedback tuning, thesis 3.4)")
@@ -118,6 +125,37 @@ def _positive_float(flag: str):
     return parse
 
 
+def _stribeck_order(text: str) -> int:
+    """An argparse type: the polynomial order of ``identify stribeck``, an integer in 1..20."""
+    from identification.stribeck_fit import MAX_ORDER
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--order must be an integer in 1..{MAX_ORDER}, got {text!r}") from None
+    if not 1 <= value <= MAX_ORDER:
+        raise argparse.ArgumentTypeError(f"--order must be an integer in 1..{MAX_ORDER}, got {text!r}")
+    return value
+
+
+def _velocity_range(text: str) -> tuple[float, float]:
+    """An argparse type: ``VMIN:VMAX`` with ``0 <= VMIN < VMAX`` finite (m/s)."""
+    low, sep, high = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        vmin, vmax = float(low), float(high)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--range must be VMIN:VMAX in m/s, e.g. 0:5.3e-3, got {text!r}") from None
+    if not (math.isfinite(vmin) and math.isfinite(vmax)):
+        raise argparse.ArgumentTypeError(f"--range: VMIN and VMAX must be finite, got {text!r}")
+    if vmin < 0:
+        raise argparse.ArgumentTypeError(f"--range: VMIN must be >= 0 (the fit uses |v|), got {text!r}")
+    if vmin >= vmax:
+        raise argparse.ArgumentTypeError(f"--range: VMIN must be below VMAX, got {text!r}")
+    return vmin, vmax
+
+
 def _list() -> int:
     from studies import REGISTRY
 
@@ -157,7 +195,54 @@ def _write_json_atomically(path: Path, payload: dict) -> None:
     os.replace(partial, path)
 
 
+def _identify_stribeck(args) -> int:
+    """``workbench identify stribeck``: least squares of eq. 5.15 on a ``v,f`` record."""
+    import numpy as np
+
+    from identification.stribeck_fit import fit_polynomial, load_stribeck_csv
+
+    for flag, given in (("--initial", bool(args.initial)), ("--plot", args.plot is not None)):
+        if given:
+            raise InputError(f"{flag} applies to 'identify torsional' only")
+    if args.json is not None and args.json.is_dir():
+        raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
+    order = 4 if args.order is None else args.order
+    v, f = load_stribeck_csv(args.data)
+    speed = np.abs(v)
+    if args.v_range is not None:
+        vmin, vmax = args.v_range
+        keep = (speed >= vmin) & (speed <= vmax)
+        if not keep.any():
+            raise InputError(f"--range {vmin:g}:{vmax:g}: no samples with |v| in the range "
+                             f"(the data's |v| spans {speed.min():g} to {speed.max():g} m/s)")
+        speed, f = speed[keep], f[keep]
+    try:
+        fit = fit_polynomial(speed, f, order)
+    except InputError as error:
+        raise InputError(f"data {args.data.name}: {error}") from None
+    fit_range = list(args.v_range) if args.v_range is not None else [float(speed.min()), float(speed.max())]
+    print(f"{args.data}: {fit.n_points} samples with |v| in [{fit_range[0]:g}, {fit_range[1]:g}] m/s; "
+          f"polynomial Stribeck approximator of order {order} (eq. 5.15), least squares")
+    for i, (name, beta, std) in enumerate(zip(fit.names, fit.beta, fit.std)):
+        unit = "N" if i == 0 else ("N s/m" if i == 1 else f"N (s/m)^{i}")
+        print(f"  {name:<8} = {beta:<14.6g} +- {std:<12.3g} {unit}")
+    print(f"RMS residual {fit.rms:.4g} N; Delta_S (largest |residual|, eq. 5.16) {fit.max_error:.4g} N; "
+          f"condition of the scaled regressor {fit.condition:.3g}")
+    payload = fit.to_json()
+    payload["range"] = fit_range
+    payload["data"] = str(args.data)
+    if args.json is not None:
+        _write_json_atomically(args.json, payload)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _identify(args) -> int:
+    if args.plant == "stribeck":
+        return _identify_stribeck(args)
+    for flag, given in (("--order", args.order is not None), ("--range", args.v_range is not None)):
+        if given:
+            raise InputError(f"{flag} applies to 'identify stribeck' only")
     from identification.pem import PEMSettings
     from identification.two_mass import identify_two_mass, parse_initial
     from workbench.io import load_csv
