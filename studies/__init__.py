@@ -69,5 +69,13 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~3 s",
             module="studies.stribeck",
         ),
+        StudyInfo(
+            name="gms-pso",
+            title="Particle-swarm identification of the GMS friction model for 1 to 6 elementary blocks",
+            regenerates=("Table 5.1", "Fig 5.8", "Fig 5.9"),
+            runtime_full="~1 min",
+            runtime_quick="~5 s",
+            module="studies.gms_pso",
+        ),
     )
 }

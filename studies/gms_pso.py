@@ -1,0 +1,236 @@
+"""Study ``gms-pso``: particle-swarm identification of the GMS friction model (thesis 5.3, 5.6.1).
+
+Data as in Fig. 5.8: a random force into the mass (1 kg) under the thesis' four-block GMS friction,
+the velocity measured with noise. For each block count the swarm (thesis settings: 50 particles, 50
+iterations, w 0.9 -> 0.4, c1 = c2 = 1) minimises eq. 5.71 over the physical parameters; the whole
+swarm is one threaded map over a compiled rollout. The table puts Table 5.1 beside ours, and the
+study says how far the swarm's best cost is from the cost of the true parameters on the same data
+(the noise floor), which decides whether "the best J after 50 iterations" can tell block counts apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from identification.pso import PSOSettings, pso  # noqa: E402
+from studies._common import StudyContext, cell, check  # noqa: E402
+from workbench.compile import evaluate  # noqa: E402
+from workbench.plants.friction import THESIS_GMS, GMSParameters, gms_mass_rollout, simulate_gms_mass  # noqa: E402
+from workbench.plants.stribeck import StribeckParameters  # noqa: E402
+
+# Table 5.1 as printed ("Identified", "True"); V_S there reads 0.99e-5 / 0.98e-5 m/s (THESIS-NOTES item 1).
+THESIS_TABLE_5_1 = {
+    "C": (26.0, 24.0), "F_S": (1.04, 1.05), "F_C": (0.20, 0.20), "V_S": (0.99e-5, 0.98e-5), "sigma_S": (0.80, 0.78),
+    "alpha_1": (0.30, 0.25), "alpha_2": (0.22, 0.25), "alpha_3": (0.27, 0.25), "alpha_4": (0.21, 0.25),
+    "k_1": (1.16e4, 1.00e4), "k_2": (0.61e4, 0.70e4), "k_3": (0.44e4, 0.50e4), "k_4": (0.21e4, 0.30e4),
+}
+
+
+@dataclass(frozen=True)
+class GMSPSOSettings:
+    """Settings of the ``gms-pso`` study (the thesis gives the swarm, not the experiment).
+
+    Attributes
+    ----------
+    duration, Ts, substeps : float, float, int
+        Record length (s), sampling interval (s) and integration substeps of the rollout.
+    mass : float
+        The mass (kg), known to the identification (thesis 5.6.1: 1 kg).
+    hold_time, large_force, small_force : float
+        The force: random levels held ``hold_time`` s, half of them uniform in ``+-large_force`` N
+        (sliding), half in ``+-small_force`` N (sticking and presliding), so the record informs both
+        the Stribeck and the presliding parameters.
+    noise_std : float
+        Velocity measurement noise (m/s).
+    block_counts : tuple of int
+        Block counts tried (thesis: 1 to 6).
+    swarm : PSOSettings
+        The thesis' swarm.
+    """
+
+    duration: float = 4.0
+    Ts: float = 1e-3
+    substeps: int = 10
+    mass: float = 1.0
+    hold_time: float = 0.2
+    large_force: float = 1.2
+    small_force: float = 0.4
+    noise_std: float = 1e-4
+    block_counts: tuple = (1, 2, 3, 4, 5, 6)
+    swarm: PSOSettings = PSOSettings()
+
+
+QUICK = GMSPSOSettings(duration=1.0, block_counts=(2, 4), swarm=PSOSettings(particles=12, iterations=6))
+
+
+def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Box of the swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
+
+    The block weights ``w_i`` are normalised to ``alpha_i = w_i / sum w`` (eq. 5.4 needs
+    ``sum alpha_i = 1``); ``V_S`` and ``k_i`` are searched on a log scale since they span decades.
+    """
+    lower = [1.0, 0.5, 0.05, -4.5, 0.3] + [0.05] * n_blocks + [3.0] * n_blocks
+    upper = [100.0, 2.0, 0.6, -2.0, 2.0] + [1.0] * n_blocks + [4.5] * n_blocks
+    return np.array(lower), np.array(upper)
+
+
+def to_params(theta, n_blocks: int) -> GMSParameters:
+    """The GMS parameters of a swarm position (alpha normalised, blocks ordered by decreasing k)."""
+    theta = np.asarray(theta, dtype=float)
+    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
+    order = np.argsort(-log_k)
+    alpha = weights[order] / weights.sum()
+    F_S, F_C = theta[1], theta[2]
+    return GMSParameters(C=theta[0], alpha=tuple(alpha), k=tuple(10 ** log_k[order]),
+                         stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=10 ** theta[3], sigma_S=theta[4]))
+
+
+@lru_cache(maxsize=8)
+def _swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
+    """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``, eq. 5.71 for the whole
+    swarm: the one-particle cost (around the compiled rollout) mapped over particles on two threads."""
+    rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
+    theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
+    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
+    mapping = ca.Function("to_p", [theta], [ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]),
+                                                       10 ** theta[3], theta[4], weights / ca.sum1(weights),
+                                                       10 ** log_k)])
+    th = ca.MX.sym("theta", 5 + 2 * n_blocks)
+    m = ca.MX.sym("m")
+    u = ca.MX.sym("u", 1, n)
+    v = ca.MX.sym("v", 1, n)
+    _, y = rollout(ca.DM.zeros(2 + 2 * n_blocks), u, ca.vertcat(m, mapping(th)))
+    # The rollout is compiled; the small wrapper runs in the virtual machine, mapped on two threads.
+    one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
+    # m, u and v are shared by every particle (reduce_in); only theta is mapped.
+    return one.map("gms_swarm_cost", "thread", particles, [1, 2, 3], [], {"max_num_threads": 2})
+
+
+def force_record(rng: np.random.Generator, settings: GMSPSOSettings) -> np.ndarray:
+    """The random force of Fig. 5.8a (N)."""
+    n = int(round(settings.duration / settings.Ts))
+    hold = int(round(settings.hold_time / settings.Ts))
+    levels = -(-n // hold)
+    large = rng.uniform(-settings.large_force, settings.large_force, levels)
+    small = rng.uniform(-settings.small_force, settings.small_force, levels)
+    return np.repeat(np.where(rng.random(levels) < 0.5, large, small), hold)[:n]
+
+
+def run(context: StudyContext) -> dict:
+    """PSO for every block count on one record; Table 5.1, Fig. 5.8, Fig. 5.9."""
+    settings = QUICK if context.quick else GMSPSOSettings()
+    rng = context.rng(0)
+    u = force_record(rng, settings)
+    truth = simulate_gms_mass(THESIS_GMS, settings.mass, u, settings.Ts, settings.substeps)
+    v = truth.v + settings.noise_std * rng.standard_normal(u.size)
+    n = u.size
+    true_theta = np.concatenate([[THESIS_GMS.C], THESIS_GMS.stribeck.vector()[:2], [np.log10(THESIS_GMS.stribeck.V_S)],
+                                 [THESIS_GMS.stribeck.sigma_S], THESIS_GMS.alpha, np.log10(THESIS_GMS.k)])
+    results, costs = {}, {}
+    for index, blocks in enumerate(settings.block_counts):
+        cost = _swarm_cost(blocks, settings.Ts, n, settings.substeps, settings.swarm.particles)
+        objective = lambda swarm, cost=cost: evaluate(cost, swarm.T, settings.mass, u[None, :], v[None, :])[0].ravel()
+        lower, upper = search_bounds(blocks)
+        results[blocks] = pso(objective, lower, upper, context.rng(1, index), settings.swarm)
+        costs[blocks] = results[blocks].fun
+        context.recording.log_series(f"gms_pso/J_per_iteration/blocks_{blocks}", np.arange(results[blocks].history.size),
+                                     results[blocks].history, names=["best J"], timeline="iteration")
+        context.progress(f"{blocks} block(s): best J {costs[blocks]:.3e} after {settings.swarm.iterations} iterations")
+    true_cost = float(np.mean((v - truth.v) ** 2))
+    floor = float(evaluate(_swarm_cost(4, settings.Ts, n, settings.substeps, settings.swarm.particles),
+                           np.tile(true_theta, (settings.swarm.particles, 1)).T, settings.mass, u[None, :],
+                           v[None, :])[0].ravel()[0])
+    best_blocks = min(costs, key=costs.get)
+    chosen = min(b for b in costs if costs[b] <= 1.05 * costs[best_blocks])
+    four = results.get(4)
+    tables, checks, findings = {}, [], []
+    if four is not None:
+        identified = to_params(four.x, 4)
+        ours = dict(zip(identified.names(), identified.vector().tolist()))
+        truth_values = dict(zip(THESIS_GMS.names(), THESIS_GMS.vector().tolist()))
+        tables["5.1"] = {name: {"identified": cell(thesis[0], ours[name]), "true": cell(thesis[1], truth_values[name])}
+                         for name, thesis in THESIS_TABLE_5_1.items()}
+        errors = {name: ours[name] / truth_values[name] - 1 for name in THESIS_TABLE_5_1}
+        findings.append("Table 5.1 prints V_S = 0.99e-5 (identified) and 0.98e-5 m/s (true); eq. 5.73 gives 98e-5 m/s "
+                        "= 9.8e-4 m/s, which the Table 5.2 coefficients confirm (study stribeck): our truth uses "
+                        "9.8e-4 m/s, so the V_S row compares against a misprint.")
+        findings.append("4 blocks: identified/true - 1 per parameter: "
+                        + ", ".join(f"{name} {100 * e:+.0f} %" for name, e in errors.items())
+                        + " (blocks sorted by decreasing k: the block order is arbitrary).")
+        simulated = simulate_gms_mass(identified, settings.mass, u, settings.Ts, settings.substeps)
+        context.recording.log_series("gms_pso/velocity", truth.t, np.column_stack([v, simulated.v]),
+                                     names=["measured v (m/s)", "4-block PSO model v (m/s)"])
+        _figure_data(context, truth.t, u, v, simulated.v)
+    checks.append(check("swarm's best J against the cost of the true parameters (noise floor)",
+                        float(costs[best_blocks] / floor), "<= 1.5 (the swarm reached the floor)",
+                        costs[best_blocks] <= 1.5 * floor))
+    checks.append(check("chosen block count (smallest within 5 % of the best J)", chosen, "4 (the thesis' choice)",
+                        chosen == 4))
+    findings.append(
+        f"cost of the true parameters on this record {floor:.3e} (m/s)^2 (noise variance {settings.noise_std**2:.1e}, "
+        f"measured {true_cost:.3e}); the swarm's best J per block count: "
+        + ", ".join(f"{b}: {c:.3e} ({c / floor:.1f} x the floor)" for b, c in costs.items())
+        + f". Chosen by 'smallest count within 5 % of the best': {chosen}. With a budget of "
+          f"({settings.swarm.particles} particles x {settings.swarm.iterations} iterations) the swarm "
+          + ("reaches" if costs[best_blocks] <= 1.5 * floor else "does not reach")
+          + " the noise floor, so differences between block counts reflect the search as much as the model.")
+    _figure_costs(context, costs, floor, results)
+    context.recording.set_default_layout(time_series=["gms_pso/velocity"] if four is not None else [],
+                                         iteration_series=[f"gms_pso/J_per_iteration/blocks_{b}" for b in costs],
+                                         text=["table"])
+    return {"settings": settings, "tables": tables, "checks": checks, "findings": findings,
+            "comparisons": {"Best J after the swarm, per block count": {
+                "columns": ["best J (m/s)^2", "J / noise floor", "particle evaluations"],
+                "rows": {f"{b} block(s)": [costs[b], costs[b] / floor, results[b].nfev] for b in costs}}},
+            "extra": {"noise_floor": floor, "chosen_blocks": chosen,
+                      "best_theta": {b: r.x.tolist() for b, r in results.items()},
+                      "J_history": {b: r.history.tolist() for b, r in results.items()}}}
+
+
+def _figure_data(context, t, u, v, v_model) -> None:
+    """Fig. 5.8: the random force and the velocity, with the identified 4-block model's velocity."""
+    fig, (ax_u, ax_v) = plt.subplots(2, 1, sharex=True, figsize=(9, 5.5))
+    ax_u.plot(t, u, lw=0.7)
+    ax_u.set_ylabel("force u (N)")
+    ax_u.set_title("Fig. 5.8 (regenerated): random force input and resulting velocity")
+    ax_v.plot(t, v, lw=0.6, label="measured")
+    ax_v.plot(t, v_model, lw=0.6, ls="--", label="4-block PSO model")
+    ax_v.set_ylabel("velocity (m/s)")
+    ax_v.set_xlabel("time (s)")
+    ax_v.legend()
+    for ax in (ax_u, ax_v):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(context.figure_path("fig_5_8_data"), dpi=120)
+    plt.close(fig)
+
+
+def _figure_costs(context, costs, floor, results) -> None:
+    """Fig. 5.9: (a) best J after the swarm per block count, (b) J per iteration for four blocks."""
+    fig, (ax_a, ax_b) = plt.subplots(1, 2, figsize=(11, 4))
+    blocks = list(costs)
+    ax_a.semilogy(blocks, [costs[b] for b in blocks], "o-", label="best J of the swarm")
+    ax_a.axhline(floor, color="k", ls=":", label="J of the true parameters")
+    ax_a.set_xlabel("number of elementary blocks")
+    ax_a.set_ylabel("J (m/s)^2")
+    ax_a.set_title("Fig. 5.9a (regenerated)")
+    ax_a.legend(fontsize=8)
+    for b, result in results.items():
+        ax_b.semilogy(result.history, label=f"{b} blocks", lw=2 if b == 4 else 0.8)
+    ax_b.axhline(floor, color="k", ls=":")
+    ax_b.set_xlabel("iteration")
+    ax_b.set_title("Fig. 5.9b (regenerated): best J per iteration")
+    ax_b.legend(fontsize=8)
+    for ax in (ax_a, ax_b):
+        ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(context.figure_path("fig_5_9_pso"), dpi=120)
+    plt.close(fig)
