@@ -11,20 +11,19 @@ study says how far the swarm's best cost is from the cost of the true parameters
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
-import casadi as ca
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from identification.pso import PSOSettings, pso  # noqa: E402
+from identification.gms import chosen_block_count, identify_gms, swarm_cost  # noqa: E402
+from identification.pso import PSOSettings  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
 from workbench.compile import evaluate  # noqa: E402
-from workbench.plants.friction import THESIS_GMS, GMSParameters, gms_mass_rollout, simulate_gms_mass  # noqa: E402
-from workbench.plants.stribeck import StribeckParameters  # noqa: E402
+from workbench.experiment import ExperimentData  # noqa: E402
+from workbench.plants.friction import THESIS_GMS, simulate_gms_mass  # noqa: E402
 
 # Table 5.1 as printed ("Identified", "True"); V_S there reads 0.99e-5 / 0.98e-5 m/s (THESIS-NOTES item 1).
 THESIS_TABLE_5_1 = {
@@ -71,49 +70,6 @@ class GMSPSOSettings:
 QUICK = GMSPSOSettings(duration=1.0, block_counts=(2, 4), swarm=PSOSettings(particles=12, iterations=6))
 
 
-def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
-    """Box of the swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
-
-    The block weights ``w_i`` are normalised to ``alpha_i = w_i / sum w`` (eq. 5.4 needs
-    ``sum alpha_i = 1``); ``V_S`` and ``k_i`` are searched on a log scale since they span decades.
-    """
-    lower = [1.0, 0.5, 0.05, -4.5, 0.3] + [0.05] * n_blocks + [3.0] * n_blocks
-    upper = [100.0, 2.0, 0.6, -2.0, 2.0] + [1.0] * n_blocks + [4.5] * n_blocks
-    return np.array(lower), np.array(upper)
-
-
-def to_params(theta, n_blocks: int) -> GMSParameters:
-    """The GMS parameters of a swarm position (alpha normalised, blocks ordered by decreasing k)."""
-    theta = np.asarray(theta, dtype=float)
-    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    order = np.argsort(-log_k)
-    alpha = weights[order] / weights.sum()
-    F_S, F_C = theta[1], theta[2]
-    return GMSParameters(C=theta[0], alpha=tuple(alpha), k=tuple(10 ** log_k[order]),
-                         stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=10 ** theta[3], sigma_S=theta[4]))
-
-
-@lru_cache(maxsize=8)
-def _swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
-    """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``, eq. 5.71 for the whole
-    swarm: the one-particle cost (around the compiled rollout) mapped over particles on two threads."""
-    rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
-    theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
-    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    mapping = ca.Function("to_p", [theta], [ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]),
-                                                       10 ** theta[3], theta[4], weights / ca.sum1(weights),
-                                                       10 ** log_k)])
-    th = ca.MX.sym("theta", 5 + 2 * n_blocks)
-    m = ca.MX.sym("m")
-    u = ca.MX.sym("u", 1, n)
-    v = ca.MX.sym("v", 1, n)
-    _, y = rollout(ca.DM.zeros(2 + 2 * n_blocks), u, ca.vertcat(m, mapping(th)))
-    # The rollout is compiled; the small wrapper runs in the virtual machine, mapped on two threads.
-    one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
-    # m, u and v are shared by every particle (reduce_in); only theta is mapped.
-    return one.map("gms_swarm_cost", "thread", particles, [1, 2, 3], [], {"max_num_threads": 2})
-
-
 def force_record(rng: np.random.Generator, settings: GMSPSOSettings) -> np.ndarray:
     """The random force of Fig. 5.8a (N)."""
     n = int(round(settings.duration / settings.Ts))
@@ -134,26 +90,25 @@ def run(context: StudyContext) -> dict:
     n = u.size
     true_theta = np.concatenate([[THESIS_GMS.C], THESIS_GMS.stribeck.vector()[:2], [np.log10(THESIS_GMS.stribeck.V_S)],
                                  [THESIS_GMS.stribeck.sigma_S], THESIS_GMS.alpha, np.log10(THESIS_GMS.k)])
-    results, costs = {}, {}
-    for index, blocks in enumerate(settings.block_counts):
-        cost = _swarm_cost(blocks, settings.Ts, n, settings.substeps, settings.swarm.particles)
-        objective = lambda swarm, cost=cost: evaluate(cost, swarm.T, settings.mass, u[None, :], v[None, :])[0].ravel()
-        lower, upper = search_bounds(blocks)
-        results[blocks] = pso(objective, lower, upper, context.rng(1, index), settings.swarm)
-        costs[blocks] = results[blocks].fun
-        context.recording.log_series(f"gms_pso/J_per_iteration/blocks_{blocks}", np.arange(results[blocks].history.size),
-                                     results[blocks].history, names=["best J"], timeline="iteration")
-        context.progress(f"{blocks} block(s): best J {costs[blocks]:.3e} after {settings.swarm.iterations} iterations")
+    data = ExperimentData(truth.t, u, v, settings.Ts)
+    fits = identify_gms(data, settings.mass, settings.block_counts, context.rng(1), settings.swarm, settings.substeps,
+                        progress=lambda b, J: context.progress(f"{b} block(s): best J {J:.3e} after "
+                                                               f"{settings.swarm.iterations} iterations"))
+    results = {b: fit.swarm for b, fit in fits.items()}
+    costs = {b: fit.cost for b, fit in fits.items()}
+    for b, result in results.items():
+        context.recording.log_series(f"gms_pso/J_per_iteration/blocks_{b}", np.arange(result.history.size),
+                                     result.history, names=["best J"], timeline="iteration")
     true_cost = float(np.mean((v - truth.v) ** 2))
-    floor = float(evaluate(_swarm_cost(4, settings.Ts, n, settings.substeps, settings.swarm.particles),
+    floor = float(evaluate(swarm_cost(4, settings.Ts, n, settings.substeps, settings.swarm.particles),
                            np.tile(true_theta, (settings.swarm.particles, 1)).T, settings.mass, u[None, :],
                            v[None, :])[0].ravel()[0])
     best_blocks = min(costs, key=costs.get)
-    chosen = min(b for b in costs if costs[b] <= 1.05 * costs[best_blocks])
+    chosen = chosen_block_count(fits)
     four = results.get(4)
     tables, checks, findings = {}, [], []
     if four is not None:
-        identified = to_params(four.x, 4)
+        identified = fits[4].params
         ours = dict(zip(identified.names(), identified.vector().tolist()))
         truth_values = dict(zip(THESIS_GMS.names(), THESIS_GMS.vector().tolist()))
         tables["5.1"] = {name: {"identified": cell(thesis[0], ours[name]), "true": cell(thesis[1], truth_values[name])}

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from studies.gms_pso import THESIS_TABLE_5_1, search_bounds, to_params
+from identification.gms import search_bounds, to_params
+from studies.gms_pso import THESIS_TABLE_5_1
 from workbench.cli import main
 from workbench.plants.friction import THESIS_GMS
 from workbench.recording import read_summary

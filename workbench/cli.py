@@ -61,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--spawn", action="store_true", help="also stream each recording to a Rerun viewer")
 
     ident = sub.add_parser("identify", help="identify a plant from measured data")
-    ident.add_argument("plant", choices=["torsional", "stribeck"],
-                       help="torsional: two-mass torsional drive; stribeck: polynomial Stribeck curve (eq. 5.15)")
+    ident.add_argument("plant", choices=["torsional", "stribeck", "gms"],
+                       help="torsional: two-mass torsional drive; stribeck: polynomial Stribeck curve (eq. 5.15); "
+                            "gms: GMS friction of a mass (eq. 5.1-5.5) by particle swarm")
     ident.add_argument("--data", type=Path, required=True,
                        help="CSV with columns t (s), u (N m), y (rad/s) (torsional) or v (m/s), f (N) (stribeck)")
     ident.add_argument("--json", type=Path, help="write the estimates as JSON here")
@@ -75,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--order", type=_stribeck_order, help="stribeck: order n of eq. 5.15, 1..20 (default 4)")
     ident.add_argument("--range", dest="v_range", type=_velocity_range, metavar="VMIN:VMAX",
                        help="stribeck: fit only samples with VMIN <= |v| <= VMAX (m/s; default all)")
+    ident.add_argument("--blocks", type=_block_counts, help="gms: block counts to try, e.g. 4, 2,4 or 1-6 (default 1-6)")
+    ident.add_argument("--method", choices=["pso"], default="pso",
+                       help="gms: identification method (pso; the NLP methods are not implemented yet)")
+    ident.add_argument("--mass", type=_positive_float("--mass"), help="gms: the mass in kg (default 1)")
 
     tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
     tune.add_argument("algorithm", choices=["ift"], help="tuning method (iterative feedback tuning, thesis 3.4)")
@@ -97,6 +102,54 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--duration", type=_positive_float("--duration"), default=150.0,
                       help="length of each experiment in s (default 150, at least 1)")
     return parser
+
+
+def _block_counts(text: str) -> tuple[int, ...]:
+    """``4``, ``2,4`` or ``1-6`` -> block counts in 1..10, the error naming ``--blocks``."""
+    counts = []
+    try:
+        for part in text.split(","):
+            low, sep, high = part.partition("-")
+            counts += list(range(int(low), int(high) + 1)) if sep else [int(low)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--blocks must be like 4, 2,4 or 1-6, got {text!r}") from None
+    if not counts or any(not 1 <= c <= 10 for c in counts):
+        raise argparse.ArgumentTypeError(f"--blocks: block counts must lie in 1..10, got {text!r}")
+    return tuple(sorted(set(counts)))
+
+
+def _identify_gms(args) -> int:
+    """``workbench identify gms``: PSO identification of GMS friction from a ``t,u,v`` record."""
+    import numpy as np
+
+    from identification.gms import chosen_block_count, identify_gms
+    from workbench.io import load_csv
+
+    if args.json is not None and args.json.is_dir():
+        raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
+    data = load_csv(args.data, columns=("t", "u", "v"), min_samples=50)
+    blocks = args.blocks or (1, 2, 3, 4, 5, 6)
+    mass = 1.0 if args.mass is None else args.mass
+    rng = np.random.default_rng(args.seed)
+    fits = identify_gms(data, mass, blocks, rng,
+                        progress=lambda b, J: print(f"{b} block(s): best J {J:.4e} (m/s)^2", file=sys.stderr))
+    chosen = chosen_block_count(fits)
+    fit = fits[chosen]
+    print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; PSO, "
+          f"block counts {', '.join(map(str, blocks))}")
+    for b, f in fits.items():
+        print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2{'  <- chosen (smallest within 5 % of the best)' if b == chosen else ''}")
+    width = max(map(len, fit.params.names()))
+    for name, value, unit in zip(fit.params.names(), fit.params.vector(), fit.params.units()):
+        print(f"  {name:<{width}} = {value:<12.6g} {unit}")
+    payload = {"method": args.method, "mass": mass, "seed": args.seed, "chosen_blocks": chosen,
+               "params": dict(zip(fit.params.names(), fit.params.vector().tolist())), "cost": fit.cost,
+               "cost_per_block_count": {str(b): f.cost for b, f in fits.items()},
+               "fits": {str(b): f.to_json() for b, f in fits.items()}}
+    if args.json is not None:
+        _write_json_atomically(args.json, payload)
+        print(f"wrote {args.json}")
+    return 0
 
 
 def _positive_int(flag: str):
@@ -240,6 +293,11 @@ def _identify_stribeck(args) -> int:
 def _identify(args) -> int:
     if args.plant == "stribeck":
         return _identify_stribeck(args)
+    if args.plant == "gms":
+        return _identify_gms(args)
+    for flag, given in (("--blocks", args.blocks is not None), ("--mass", args.mass is not None)):
+        if given:
+            raise InputError(f"{flag} applies to 'identify gms' only")
     for flag, given in (("--order", args.order is not None), ("--range", args.v_range is not None)):
         if given:
             raise InputError(f"{flag} applies to 'identify stribeck' only")

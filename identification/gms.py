@@ -1,0 +1,153 @@
+"""Identification of GMS friction from a force-velocity record by particle swarm (thesis 5.3, 5.6.1).
+
+The cost is eq. 5.71, the mean squared difference between the measured velocity and the velocity of
+the mass (5.1) under a candidate GMS model (5.2-5.4) driven by the same force. The swarm searches
+``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]`` with ``alpha_i = w_i / sum w``; each
+iteration evaluates the whole swarm with one threaded CasADi map over the compiled hybrid rollout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from identification.pso import PSOResult, PSOSettings, pso
+from workbench.compile import evaluate
+from workbench.errors import InputError, require_positive
+from workbench.experiment import ExperimentData
+from workbench.plants.friction import GMSParameters, gms_mass_rollout
+from workbench.plants.stribeck import StribeckParameters
+
+MAX_BLOCKS = 10
+
+
+def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Box of the swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
+
+    ``C`` in 1..100 1/s (thesis 24), ``F_S`` 0.5..2 N, ``F_C`` 0.05..0.6 N, ``V_S`` 3e-5..1e-2 m/s,
+    ``sigma_S`` 0.3..2, block weights 0.05..1 (normalised to ``alpha``, eq. 5.4 needs
+    ``sum alpha_i = 1``), ``k_i`` 1e3..3e4 N/m: a box around the thesis' orders of magnitude.
+    """
+    lower = [1.0, 0.5, 0.05, -4.5, 0.3] + [0.05] * n_blocks + [3.0] * n_blocks
+    upper = [100.0, 2.0, 0.6, -2.0, 2.0] + [1.0] * n_blocks + [4.5] * n_blocks
+    return np.array(lower), np.array(upper)
+
+
+def to_params(theta, n_blocks: int) -> GMSParameters:
+    """The GMS parameters of a swarm position (alpha normalised, blocks ordered by decreasing k)."""
+    theta = np.asarray(theta, dtype=float)
+    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
+    order = np.argsort(-log_k)
+    F_S, F_C = theta[1], theta[2]
+    return GMSParameters(C=theta[0], alpha=tuple(weights[order] / weights.sum()), k=tuple(10 ** log_k[order]),
+                         stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=10 ** theta[3], sigma_S=theta[4]))
+
+
+@lru_cache(maxsize=8)
+def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
+    """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``: eq. 5.71 for the swarm.
+
+    The one-particle cost (around the compiled rollout) is mapped over the particles on two threads;
+    ``m``, ``u`` and ``v`` are shared by all particles.
+    """
+    rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
+    theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
+    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
+    mapping = ca.Function("to_p", [theta], [ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]),
+                                                       10 ** theta[3], theta[4], weights / ca.sum1(weights),
+                                                       10 ** log_k)])
+    th = ca.MX.sym("theta", 5 + 2 * n_blocks)
+    m = ca.MX.sym("m")
+    u = ca.MX.sym("u", 1, n)
+    v = ca.MX.sym("v", 1, n)
+    _, y = rollout(ca.DM.zeros(2 + 2 * n_blocks), u, ca.vertcat(m, mapping(th)))
+    one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
+    return one.map("gms_swarm_cost", "thread", particles, [1, 2, 3], [], {"max_num_threads": 2})
+
+
+@dataclass
+class GMSFit:
+    """A swarm's result for one block count.
+
+    Attributes
+    ----------
+    blocks : int
+        Number of elementary blocks.
+    params : GMSParameters
+        Best parameters found.
+    cost : float
+        Eq. 5.71 at ``params`` ((m/s)^2).
+    swarm : PSOResult
+        The swarm's record (best cost per iteration, evaluations).
+    """
+
+    blocks: int
+    params: GMSParameters
+    cost: float
+    swarm: PSOResult = field(repr=False)
+
+    def to_json(self) -> dict:
+        """Parameters by name, cost and evaluations."""
+        return {"blocks": self.blocks, "params": dict(zip(self.params.names(), self.params.vector().tolist())),
+                "cost": self.cost, "nfev": self.swarm.nfev, "cost_per_iteration": self.swarm.history.tolist()}
+
+
+def validate_friction_record(data: ExperimentData) -> None:
+    """Reject force-velocity records that cannot inform a friction model."""
+    if np.max(np.abs(data.y)) == 0:
+        raise InputError("column v: the velocity never leaves zero, so the record shows no sliding")
+    if not (np.any(data.y > 0) and np.any(data.y < 0)):
+        raise InputError("column v: the velocity never reverses, so the record shows no stick-slip transition")
+
+
+def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Generator,
+                 swarm: PSOSettings | None = None, substeps: int = 10, progress=None) -> dict[int, GMSFit]:
+    """PSO identification of the GMS friction for each block count in ``blocks`` (thesis 5.6.1).
+
+    Parameters
+    ----------
+    data : ExperimentData
+        Force ``u`` (N) and measured velocity (``y``, m/s), uniformly sampled.
+    mass : float
+        The mass (kg), known.
+    blocks : iterable of int
+        Block counts to try (1..10).
+    rng : numpy.random.Generator
+        Source of the swarms' randomness.
+    swarm : PSOSettings, optional
+        The thesis' settings by default.
+    substeps : int
+        Integration substeps per sample of the rollout.
+
+    Returns
+    -------
+    dict
+        Block count -> :class:`GMSFit`.
+    """
+    mass = require_positive("mass", mass, "kg")
+    blocks = [int(b) for b in blocks]
+    bad = [b for b in blocks if not 1 <= b <= MAX_BLOCKS]
+    if bad or not blocks:
+        raise InputError(f"blocks must be integers in 1..{MAX_BLOCKS}, got {bad or blocks}")
+    validate_friction_record(data)
+    swarm = swarm or PSOSettings()
+    u, v = data.u[None, :], data.y[None, :]
+    fits = {}
+    for b in blocks:
+        cost = swarm_cost(b, float(data.Ts), data.n_samples, int(substeps), swarm.particles)
+        objective = lambda positions, cost=cost: evaluate(cost, positions.T, mass, u, v)[0].ravel()
+        lower, upper = search_bounds(b)
+        result = pso(objective, lower, upper, rng, swarm)
+        fits[b] = GMSFit(blocks=b, params=to_params(result.x, b), cost=result.fun, swarm=result)
+        if progress:
+            progress(b, result.fun)
+    return fits
+
+
+def chosen_block_count(fits: dict[int, GMSFit], tolerance: float = 0.05) -> int:
+    """The smallest block count whose cost is within ``tolerance`` of the best one."""
+    best = min(f.cost for f in fits.values())
+    return min(b for b, f in fits.items() if f.cost <= (1 + tolerance) * best)

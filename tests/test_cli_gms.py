@@ -1,0 +1,64 @@
+"""``workbench identify gms`` on a simulated record, and its bad-input handling."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from workbench.cli import main
+from workbench.plants.friction import THESIS_GMS, simulate_gms_mass
+
+TS = 1e-3
+
+
+def write_record(path, u, v):
+    t = np.arange(u.size) * TS
+    path.write_text("t,u,v\n" + "\n".join(f"{a!r},{b!r},{c!r}" for a, b, c in zip(t.tolist(), u.tolist(), v.tolist())))
+    return path
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory):
+    rng = np.random.default_rng(0)
+    u = np.repeat(rng.uniform(-1.2, 1.2, 8), 125)
+    v = simulate_gms_mass(THESIS_GMS, 1.0, u, TS).v + 1e-4 * rng.standard_normal(u.size)
+    return write_record(tmp_path_factory.mktemp("gms") / "rig.csv", u, v)
+
+
+def test_identify_gms_writes_parameters_and_costs(record, tmp_path, capsys):
+    out = tmp_path / "gms.json"
+    assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(out), "--seed", "3"]) == 0
+    result = json.loads(out.read_text())
+    assert result["chosen_blocks"] in (1, 2) and set(result["cost_per_block_count"]) == {"1", "2"}
+    chosen = result["fits"][str(result["chosen_blocks"])]
+    assert chosen["params"] == result["params"]
+    assert sum(v for k, v in result["params"].items() if k.startswith("alpha_")) == pytest.approx(1.0)
+    # the swarm improves on its initial best and never reports a cost it did not reach
+    history = chosen["cost_per_iteration"]
+    assert history[-1] <= history[0] and result["cost"] == pytest.approx(history[-1])
+    assert "F_S" in capsys.readouterr().out
+    again = tmp_path / "again.json"
+    assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(again), "--seed", "3"]) == 0
+    assert json.loads(again.read_text()) == result  # same seed, same result
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--blocks", "11"], "--blocks"), (["--blocks", "x"], "--blocks"), (["--mass", "0"], "--mass"),
+])
+def test_bad_arguments_exit_2(record, tmp_path, argv, fragment, capsys):
+    out = tmp_path / "gms.json"
+    assert main(["identify", "gms", "--data", str(record), "--json", str(out)] + argv) == 2
+    assert fragment in capsys.readouterr().err and not out.exists()
+
+
+def test_record_that_never_reverses_or_lacks_v(tmp_path, capsys):
+    u = np.full(200, 1.0)
+    one_way = write_record(tmp_path / "oneway.csv", u, np.linspace(0, 0.1, 200))
+    assert main(["identify", "gms", "--data", str(one_way), "--blocks", "1"]) == 2
+    assert "never reverses" in capsys.readouterr().err
+    missing = tmp_path / "missing.csv"
+    missing.write_text("t,u,y\n" + "\n".join(f"{i * TS},0,0" for i in range(100)))
+    assert main(["identify", "gms", "--data", str(missing)]) == 2
+    assert "lacks column(s) v" in capsys.readouterr().err
