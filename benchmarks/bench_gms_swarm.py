@@ -14,9 +14,10 @@ in ``search_bounds(4)`` from the same generator.
 
 Cases, each a whole-swarm evaluation of eq. 5.71 for the 50 particles:
 
-* (a) ours: ``studies.gms_pso._swarm_cost`` (compiled rollout ``gms_mass_rollout``, thread map on
-  2 threads), called as the study calls it: ``evaluate(cost, swarm.T, m, u[None, :], v[None, :])``;
-* (b) the same Function built with a serial map (1 thread; the construction of ``_swarm_cost``
+* (a) ours: ``identification.gms.swarm_cost`` (``studies.gms_pso._swarm_cost`` in older trees;
+  compiled rollout ``gms_mass_rollout``, thread map on 2 threads), called as the study calls it:
+  ``evaluate(cost, swarm.T, m, u[None, :], v[None, :])``;
+* (b) the same Function built with a serial map (1 thread; the construction of ``swarm_cost``
   copied here with the map's parallelisation changed; checked to give the same costs);
 * (c) the CasADi virtual machine: (a) and (b) in a subprocess with ``WORKBENCH_NO_COMPILE=1``
   (the rollout is then not compiled);
