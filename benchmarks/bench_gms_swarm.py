@@ -50,7 +50,7 @@ import sys
 
 from _common import make_parser, parse_args
 
-_PARSER = make_parser(__doc__, quick_help="fewer repeats, 5 baseline particles, no study run (a smoke run, ~30 s)",
+_PARSER = make_parser(__doc__, quick_help="fewer repeats, 5 baseline particles, no study run (a smoke run, ~15 s)",
                       repeats_help="timed runs of the compiled swarm cost (default 21, quick 5)",
                       seed_help="seed of the force record, the noise and the swarm")
 _PARSER.add_argument("--baseline-particles", type=int, default=None,
@@ -365,8 +365,9 @@ def main() -> int:
 
     checks = [
         (f"(a) <= {TARGET_NS:.0f} ns per particle per sample (Ts): {a_ns:.1f} ns "
-         f"[per substep h: {per(a.median)[1]:.2f} ns; the per-substep reading would need <= {TARGET_NS:.0f} ns/substep: "
-         f"{'met' if per(a.median)[1] <= TARGET_NS else 'not met'}]", a_ns <= TARGET_NS),
+         f"[per integration substep h: {per(a.median)[1]:.2f} ns, "
+         f"{'within' if per(a.median)[1] <= TARGET_NS else 'above'} {TARGET_NS:.0f} ns if 'time step' means h]",
+         a_ns <= TARGET_NS),
         (f"(a) >= {TARGET_SPEEDUP:.0f}x faster than the Python loop {'driven by pyswarms' if have_pyswarms else '(no pyswarms)'}: "
          f"{speedup:.1f}x", speedup >= TARGET_SPEEDUP),
         (f"Python loop reproduces simulate_gms_mass velocities to {AGREE_V:.0e} m/s: {dv:.1e}", dv <= AGREE_V),

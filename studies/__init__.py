@@ -77,5 +77,14 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~5 s",
             module="studies.gms_pso",
         ),
+        StudyInfo(
+            name="friction-models",
+            title="Friction-model comparison: every property of Table 2.2 decided by a numerical experiment for the "
+                  "static, Dahl, LuGre and GMS models",
+            regenerates=("Table 2.2", "Fig 2.11"),
+            runtime_full="~15 s",
+            runtime_quick="~8 s",
+            module="studies.friction_models",
+        ),
     )
 }
