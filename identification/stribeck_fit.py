@@ -23,15 +23,14 @@ columns differ by factors of 1e3 per power); every fit works in ``x = |v| / v_sc
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 from numpy.polynomial import Chebyshev, Polynomial
 
+from workbench.io import read_columns
 from workbench.errors import InputError
 from workbench.plants.stribeck import StribeckParameters
 
@@ -517,45 +516,8 @@ def load_stribeck_csv(path) -> tuple[np.ndarray, np.ndarray]:
     InputError
         Missing file or columns, a non-numeric, NaN or inf entry (with its line), or no rows.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"data: no such file {str(path)!r}")
-    try:
-        handle = path.open(newline="")
-    except (PermissionError, OSError) as error:
-        raise InputError(f"data: cannot read {str(path)!r} ({type(error).__name__})") from None
-    with handle:
-        try:
-            lines = [(n, line) for n, line in enumerate(handle, start=1)
-                     if line.strip() and not line.lstrip().startswith("#")]
-        except UnicodeDecodeError:
-            raise InputError(f"data: {path.name} is not a text file") from None
-    if not lines:
-        raise InputError(f"data: {path.name} is empty")
-    rows = list(csv.reader(line for _, line in lines))
-    header = [name.strip() for name in rows[0]]
-    missing = [c for c in CSV_COLUMNS if c not in header]
-    if missing:
-        raise InputError(f"data: {path.name} lacks column(s) {', '.join(missing)} (header is {', '.join(header)}); "
-                         f"expected a header row with {', '.join(CSV_COLUMNS)}")
-    index = [header.index(c) for c in CSV_COLUMNS]
-    values = []
-    for (line_number, _), row in zip(lines[1:], rows[1:]):
-        entry = []
-        for name, i in zip(CSV_COLUMNS, index):
-            text = row[i].strip() if i < len(row) else ""
-            try:
-                value = float(text)
-            except ValueError:
-                raise InputError(f"data: line {line_number}, column {name}: {text!r} is not a number") from None
-            if not math.isfinite(value):
-                raise InputError(f"data: line {line_number}, column {name}: {text} (NaN or inf is not allowed)")
-            entry.append(value)
-        values.append(entry)
-    if not values:
-        raise InputError(f"data: {path.name} has a header but no rows")
-    table = np.array(values)
-    return table[:, 0], table[:, 1]
+    return read_columns(path, CSV_COLUMNS)
+
 
 
 __all__ = ["PolynomialFit", "ExponentialFit", "fit_polynomial", "fit_polynomial_constrained", "fit_exponential",
