@@ -27,7 +27,7 @@ MAX_BLOCKS = 10
 def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
     """Box of the swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
 
-    ``C`` in 1..100 1/s (thesis 24), ``F_S`` 0.5..2 N, ``F_C`` 0.05..0.6 N, ``V_S`` 3e-5..1e-2 m/s,
+    ``C`` in 1..100 N/s (thesis 24), ``F_S`` 0.5..2 N, ``F_C`` 0.05..0.6 N, ``V_S`` 3e-5..1e-2 m/s,
     ``sigma_S`` 0.3..2, block weights 0.05..1 (normalised to ``alpha``, eq. 5.4 needs
     ``sum alpha_i = 1``), ``k_i`` 1e3..3e4 N/m: a box around the thesis' orders of magnitude.
     """
@@ -128,8 +128,8 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
         Block count -> :class:`GMSFit`.
     """
     mass = require_positive("mass", mass, "kg")
-    blocks = [int(b) for b in blocks]
-    bad = [b for b in blocks if not 1 <= b <= MAX_BLOCKS]
+    blocks = list(blocks)
+    bad = [b for b in blocks if isinstance(b, bool) or not isinstance(b, (int, np.integer)) or not 1 <= b <= MAX_BLOCKS]
     if bad or not blocks:
         raise InputError(f"blocks must be integers in 1..{MAX_BLOCKS}, got {bad or blocks}")
     validate_friction_record(data)

@@ -13,6 +13,7 @@ width per iteration, a common guard the thesis does not specify (set it to ``inf
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -50,8 +51,14 @@ class PSOSettings:
     def __post_init__(self):
         for name in ("particles", "iterations"):
             value = getattr(self, name)
-            if int(value) != value or value < 1:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise InputError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("w_max", "w_min", "c1", "c2", "velocity_limit"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float, np.floating, np.integer)) or math.isnan(value):
+                raise InputError(f"{name} must be a number, got {value!r}")
+            if name != "velocity_limit" and not math.isfinite(value):  # velocity_limit = inf disables the limit
+                raise InputError(f"{name} must be finite, got {value!r}")
         if not (0 <= self.w_min <= self.w_max):
             raise InputError(f"w_min and w_max must satisfy 0 <= w_min <= w_max, got {self.w_min}, {self.w_max}")
         if self.c1 < 0 or self.c2 < 0:
@@ -83,6 +90,11 @@ class PSOResult:
     history: np.ndarray
     nfev: int
     positions: np.ndarray = field(repr=False)
+
+
+def inertia_weights(settings: PSOSettings) -> np.ndarray:
+    """The inertia ``w`` of each iteration, eq. 5.12: linear from ``w_max`` at the first to ``w_min`` at the last."""
+    return np.linspace(settings.w_max, settings.w_min, settings.iterations)
 
 
 def pso(objective: Callable[[np.ndarray], np.ndarray], lower, upper, rng: np.random.Generator,
@@ -126,7 +138,10 @@ def pso(objective: Callable[[np.ndarray], np.ndarray], lower, upper, rng: np.ran
     if initial is None:
         position = lower + rng.random((n, dim)) * width
     else:
-        position = np.clip(np.array(initial, dtype=float).reshape(n, dim), lower, upper)
+        initial = np.asarray(initial, dtype=float)
+        if initial.shape != (n, dim):
+            raise InputError(f"initial: expected positions of shape ({n}, {dim}), got {initial.shape}")
+        position = np.clip(initial, lower, upper)
     velocity = np.zeros((n, dim))
 
     def evaluate(x):
@@ -140,8 +155,9 @@ def pso(objective: Callable[[np.ndarray], np.ndarray], lower, upper, rng: np.ran
     g = int(np.argmin(best_cost))
     history = [best_cost[g]]
     v_max = settings.velocity_limit * width
+    weights = inertia_weights(settings)
     for r in range(settings.iterations):
-        w = settings.w_max - (settings.w_max - settings.w_min) / settings.iterations * r  # eq. 5.12
+        w = weights[r]
         r1, r2 = rng.random((n, dim)), rng.random((n, dim))
         velocity = (w * velocity + settings.c1 * r1 * (best_position - position)
                     + settings.c2 * r2 * (best_position[g] - position))  # eq. 5.11

@@ -61,6 +61,7 @@ from workbench.plants.friction import (  # noqa: E402
     simulate_gms_mass,
     simulate_lugre_mass,
 )
+from workbench.errors import InputError  # noqa: E402
 from workbench.plants.stribeck import static_friction, stribeck_curve  # noqa: E402
 
 MODELS = ("Static", "Dahl", "LuGre", "GMS")
@@ -152,7 +153,8 @@ class _Models:
 
     def friction(self, model: str, v: np.ndarray) -> np.ndarray:
         """Friction for an imposed velocity record of exactly ``n_v`` samples."""
-        assert v.size == self.n_v
+        if v.size != self.n_v:
+            raise InputError(f"v: expected {self.n_v} samples, got {v.size}")
         Ts = self.s.Ts
         if model == "Static":
             return static_friction(v, self.stribeck)
@@ -164,7 +166,8 @@ class _Models:
 
     def mass(self, model: str, u: np.ndarray):
         """``(x, v, F_f)`` of the mass under force ``u`` (``n_m`` samples)."""
-        assert u.size == self.n_m
+        if u.size != self.n_m:
+            raise InputError(f"u: expected {self.n_m} samples, got {u.size}")
         Ts, m = self.s.Ts, self.s.mass
         if model == "Static":
             return _static_mass(u, Ts, m, self.stribeck)
@@ -315,7 +318,9 @@ def run(context: StudyContext) -> dict:
             vl, Fl = v[-window:], F[-window:]
             cycles = f * window * Ts
             box = (Fl.max() - Fl.min()) * (vl.max() - vl.min())
-            areas[f] = loop_area(vl, Fl) / cycles / box if box > 0 else 0.0
+            # a force that barely varies (below 1e-3 F_ba) has no loop to speak of: area 0
+            varies = Fl.max() - Fl.min() > 1e-3 * M.F_ba[model]
+            areas[f] = loop_area(vl, Fl) / cycles / box if varies else 0.0
             data["lag"][(model, f)] = (vl, Fl)
         measures["Friction lag"][model] = areas[10.0]
         for f in LAG_FREQUENCIES:
@@ -342,7 +347,10 @@ def run(context: StudyContext) -> dict:
         half = means[n_cyc // 2:]
         slope = float(np.polyfit(np.arange(half.size), half, 1)[0]) if half.size > 1 else 0.0
         measures["Non-drifting"][model] = abs(slope) / x_ref
-        ours["Non-drifting"][model] = "o" if abs(slope) / x_ref < th["Non-drifting: drift per cycle / x_ref <"] else "-"
+        moves = float(np.max(np.abs(x))) > 1e-3 * x_ref  # no presliding motion: nothing to be non-drifting in
+        measures.setdefault("Non-drifting: largest displacement / x_ref", {})[model] = float(np.max(np.abs(x))) / x_ref
+        ours["Non-drifting"][model] = ("o" if moves and abs(slope) / x_ref < th["Non-drifting: drift per cycle / x_ref <"]
+                                       else "-")
         data["drift"][model] = (u, x)
 
     # --- Transition: return-point memory of an internal loop ------------------------------------------
@@ -362,9 +370,10 @@ def run(context: StudyContext) -> dict:
         # the force at the first and second visit of X1 (sample just before each reversal / the stop)
         F1, F2, F3 = F[i1 - 1], F[i2 - 1], F[i3 - 1]
         height = abs(F1 - F2)
-        error = abs(F3 - F1) / height if height > 0 else 0.0
+        loop = height > 1e-3 * M.F_ba[model]  # no internal loop (force unchanged by the reversal): no memory to test
+        error = abs(F3 - F1) / height if loop else float("nan")
         measures["Transition"][model] = error
-        ours["Transition"][model] = "o" if error < th["Transition: return-point error / loop force range <"] else "-"
+        ours["Transition"][model] = "o" if loop and error < th["Transition: return-point error / loop force range <"] else "-"
         data["memory"][model] = (x[:i3], F[:i3])
 
     # --- tables, comparisons, checks ---------------------------------------------------------------
@@ -381,8 +390,7 @@ def run(context: StudyContext) -> dict:
         "Agreement with Table 2.2 (properties out of 6)": {
             "columns": list(MODELS), "rows": {"agreements": [agree[m] for m in MODELS]}},
     }
-    checks.append(check("verdicts agreeing with Table 2.2 (4 models x 6 properties)", total, "reported (24 = all)",
-                        True))
+    comparisons["Agreement with Table 2.2 (properties out of 6)"]["rows"]["total of 24"] = [total, None, None, None]
     checks.append(check("GMS: every property of Table 2.2 found", agree["GMS"], "== 6", agree["GMS"] == 6))
 
     for p in PROPERTIES:
@@ -417,8 +425,7 @@ def run(context: StudyContext) -> dict:
 def _disagreement(prop, model, mark, measures, th) -> str:
     value = measures[prop][model]
     why = {
-        ("Non-drifting", "Static"): "the static model with stiction does not move at all below F_S, so it cannot "
-                                    "drift; the thesis' '-' reads as 'has no presliding to be non-drifting in'.",
+        ("Non-drifting", "Static"): "",
         ("Transition", "Static"): "the static force depends only on the current velocity, so the force at the "
                                   "return point equals the first one trivially; it has no presliding memory, "
                                   "which the thesis' '-' means.",

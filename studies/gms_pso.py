@@ -127,16 +127,21 @@ def run(context: StudyContext) -> dict:
     checks.append(check("swarm's best J against the cost of the true parameters (noise floor)",
                         float(costs[best_blocks] / floor), "<= 1.5 (the swarm reached the floor)",
                         costs[best_blocks] <= 1.5 * floor))
-    checks.append(check("chosen block count (smallest within 5 % of the best J)", chosen, "4 (the thesis' choice)",
-                        chosen == 4))
+    reached = costs[best_blocks] <= 1.5 * floor
+    checks.append(check("chosen block count (smallest within 5 % of the best J), judged only when the swarm "
+                        "reached the noise floor", chosen if reached else "inconclusive: the swarm did not reach the floor",
+                        "4 (the thesis' choice)", reached and chosen == 4))
     findings.append(
         f"cost of the true parameters on this record {floor:.3e} (m/s)^2 (noise variance {settings.noise_std**2:.1e}, "
         f"measured {true_cost:.3e}); the swarm's best J per block count: "
         + ", ".join(f"{b}: {c:.3e} ({c / floor:.1f} x the floor)" for b, c in costs.items())
-        + f". Chosen by 'smallest count within 5 % of the best': {chosen}. With a budget of "
-          f"({settings.swarm.particles} particles x {settings.swarm.iterations} iterations) the swarm "
-          + ("reaches" if costs[best_blocks] <= 1.5 * floor else "does not reach")
-          + " the noise floor, so differences between block counts reflect the search as much as the model.")
+        + f". Chosen by 'smallest count within 5 % of the best': {chosen}. "
+        + (f"With {settings.swarm.particles} particles x {settings.swarm.iterations} iterations the best swarm "
+           "reaches the noise floor, so the block counts that stay above it are worse models of this record."
+           if reached else
+           f"With {settings.swarm.particles} particles x {settings.swarm.iterations} iterations no swarm reaches the "
+           "noise floor, so the ranking of block counts reflects the search as much as the model: the choice is "
+           "inconclusive on this budget."))
     _figure_costs(context, costs, floor, results)
     context.recording.set_default_layout(time_series=["gms_pso/velocity"] if four is not None else [],
                                          iteration_series=[f"gms_pso/J_per_iteration/blocks_{b}" for b in costs],

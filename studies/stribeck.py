@@ -140,8 +140,9 @@ def run(context: StudyContext) -> dict:
         "rows": {name: [THESIS_LS_TRUE[name], float(fit4.beta[i]), float(fit4.std[i]), float(rel4[i]),
                         float(notes_fit.beta[i]), float(rel_notes[i])] for i, name in enumerate(THESIS_LS_TRUE)},
     }
-    checks.append(check("order-4 coefficients within 5 % of Table 5.2", float(np.abs(rel4).max()),
-                        "< 0.05 (largest relative difference)", np.abs(rel4).max() < 0.05))
+    # v_max was chosen to match these coefficients: this measures the best match the range allows.
+    checks.append(check("best match of the order-4 coefficients to Table 5.2 over the range v_max",
+                        float(np.abs(rel4).max()), "< 0.05 (largest relative difference)", np.abs(rel4).max() < 0.05))
     sampling = {n: ls_fit_on_range(v_max, THESIS_ORDER, n, truth).beta for n in (100, 10000)}
     extra["range"] = {"v_min": 0.0, "v_max": v_max, "points": settings.points,
                       "relative_difference": dict(zip(THESIS_LS_TRUE, rel4.tolist())),
@@ -254,7 +255,8 @@ def run(context: StudyContext) -> dict:
         "rows": {"Table 5.2 'LS/True'": list(thesis_beta) + [0.0], **erratum_rows},
     }
     worst_erratum = min(min(e[1], e[4]) for e in erratum.values())
-    checks.append(check("printed V_S values cannot give Table 5.2 (smallest largest-relative-difference, any range)",
+    checks.append(check("other printed V_S values do not give Table 5.2 (best largest-relative-difference over "
+                        "uniform ranges [0, v_max], v_max from 1/100 to 4 times ours)",
                         worst_erratum, "> 0.3", worst_erratum > 0.3))
 
     # --- figures ---------------------------------------------------------------------------------

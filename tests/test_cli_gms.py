@@ -62,3 +62,15 @@ def test_record_that_never_reverses_or_lacks_v(tmp_path, capsys):
     missing.write_text("t,u,y\n" + "\n".join(f"{i * TS},0,0" for i in range(100)))
     assert main(["identify", "gms", "--data", str(missing)]) == 2
     assert "lacks column(s) v" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("plant, flags, fragment", [
+    ("gms", ["--order", "3"], "--order applies to 'identify stribeck' only"),
+    ("gms", ["--initial", "J1=1"], "--initial applies to 'identify torsional' only"),
+    ("stribeck", ["--blocks", "3"], "--blocks applies to 'identify gms' only"),
+    ("torsional", ["--mass", "2"], "--mass applies to 'identify gms' only"),
+])
+def test_flags_of_another_plant_are_rejected(record, tmp_path, plant, flags, fragment, capsys):
+    out = tmp_path / "x.json"
+    assert main(["identify", plant, "--data", str(record), "--json", str(out)] + flags) == 2
+    assert fragment in capsys.readouterr().err and not out.exists()

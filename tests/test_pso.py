@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from identification.pso import PSOSettings, pso
+from identification.pso import PSOSettings, inertia_weights, pso
 from workbench.errors import InputError
 
 
@@ -69,11 +69,18 @@ def test_non_finite_costs_are_treated_as_worst():
 
 @pytest.mark.parametrize("kwargs, fragment", [
     ({"particles": 0}, "particles"), ({"iterations": 1.5}, "iterations"),
-    ({"w_min": 0.9, "w_max": 0.4}, "w_min"), ({"c1": -1}, "c1"),
+    ({"w_min": 0.9, "w_max": 0.4}, "w_min"), ({"c1": -1}, "c1"), ({"c2": float("nan")}, "c2"),
+    ({"particles": 50.0}, "particles"),
 ])
 def test_bad_settings_name_the_field(kwargs, fragment):
     with pytest.raises(InputError, match=fragment):
         PSOSettings(**kwargs)
+
+
+def test_inertia_falls_linearly_from_w_max_to_w_min():
+    """Eq. 5.12: w = w_max - (w_max - w_min) r / r_max, here over the iterations actually run."""
+    w = inertia_weights(PSOSettings(iterations=5, w_max=0.9, w_min=0.4))
+    np.testing.assert_allclose(w, [0.9, 0.775, 0.65, 0.525, 0.4], rtol=1e-15)
 
 
 def test_bad_bounds_and_rng():

@@ -65,14 +65,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="torsional: two-mass torsional drive; stribeck: polynomial Stribeck curve (eq. 5.15); "
                             "gms: GMS friction of a mass (eq. 5.1-5.5) by particle swarm")
     ident.add_argument("--data", type=Path, required=True,
-                       help="CSV with columns t (s), u (N m), y (rad/s) (torsional) or v (m/s), f (N) (stribeck)")
+                       help="CSV with columns t (s), u (N m), y (rad/s) (torsional); v (m/s), f (N) (stribeck); "
+                            "t (s), u (N), v (m/s) (gms)")
     ident.add_argument("--json", type=Path, help="write the estimates as JSON here")
     ident.add_argument("--initial", default="", help="initial guesses, e.g. J1=2e-3,C1=1e-3 (the rest from the data)")
     ident.add_argument("--plot", type=Path, help="write compare and residual figures to this PNG stem")
     ident.add_argument("--noise-model", default="output-error", choices=["output-error", "innovations"])
     ident.add_argument("--initial-state", default="estimate", choices=["estimate", "zero"])
     ident.add_argument("--max-nfev", type=int, default=200, help="largest number of model evaluations per start (default 200)")
-    ident.add_argument("--seed", type=_seed, default=0, help="accepted for uniformity; the method draws no random numbers")
+    ident.add_argument("--seed", type=_seed, default=0, help="gms: seed of the particle swarm (default 0); "
+                       "torsional and stribeck draw no random numbers")
     ident.add_argument("--order", type=_stribeck_order, help="stribeck: order n of eq. 5.15, 1..20 (default 4)")
     ident.add_argument("--range", dest="v_range", type=_velocity_range, metavar="VMIN:VMAX",
                        help="stribeck: fit only samples with VMIN <= |v| <= VMAX (m/s; default all)")
@@ -239,13 +241,33 @@ def _reproduce(args) -> int:
     return 0
 
 
+def _finite_json(value):
+    """``value`` with every non-finite float replaced by None (JSON has no inf or NaN)."""
+    if isinstance(value, dict):
+        return {k: _finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
 def _write_json_atomically(path: Path, payload: dict) -> None:
+    """Write ``payload`` to ``path`` through a temporary file and a rename; nothing is left on failure."""
+    text = json.dumps(_finite_json(payload), indent=2, allow_nan=False) + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, partial = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(handle, "w") as stream:
-        json.dump(payload, stream, indent=2, allow_nan=False)
-        stream.write("\n")
-    os.replace(partial, path)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(partial, 0o666 & ~umask)  # mkstemp made it private
+        os.replace(partial, path)
+    except BaseException:
+        if os.path.exists(partial):
+            os.remove(partial)
+        raise
 
 
 def _identify_stribeck(args) -> int:
@@ -254,9 +276,6 @@ def _identify_stribeck(args) -> int:
 
     from identification.stribeck_fit import fit_polynomial, load_stribeck_csv
 
-    for flag, given in (("--initial", bool(args.initial)), ("--plot", args.plot is not None)):
-        if given:
-            raise InputError(f"{flag} applies to 'identify torsional' only")
     if args.json is not None and args.json.is_dir():
         raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
     order = 4 if args.order is None else args.order
@@ -290,17 +309,25 @@ def _identify_stribeck(args) -> int:
     return 0
 
 
+# Which plant each non-shared 'identify' flag belongs to, and how to tell that it was given.
+_IDENTIFY_FLAGS = {
+    "--initial": ("torsional", lambda a: bool(a.initial)), "--plot": ("torsional", lambda a: a.plot is not None),
+    "--noise-model": ("torsional", lambda a: a.noise_model != "output-error"),
+    "--initial-state": ("torsional", lambda a: a.initial_state != "estimate"),
+    "--max-nfev": ("torsional", lambda a: a.max_nfev != 200),
+    "--order": ("stribeck", lambda a: a.order is not None), "--range": ("stribeck", lambda a: a.v_range is not None),
+    "--blocks": ("gms", lambda a: a.blocks is not None), "--mass": ("gms", lambda a: a.mass is not None),
+}
+
+
 def _identify(args) -> int:
+    for flag, (owner, given) in _IDENTIFY_FLAGS.items():
+        if owner != args.plant and given(args):
+            raise InputError(f"{flag} applies to 'identify {owner}' only")
     if args.plant == "stribeck":
         return _identify_stribeck(args)
     if args.plant == "gms":
         return _identify_gms(args)
-    for flag, given in (("--blocks", args.blocks is not None), ("--mass", args.mass is not None)):
-        if given:
-            raise InputError(f"{flag} applies to 'identify gms' only")
-    for flag, given in (("--order", args.order is not None), ("--range", args.v_range is not None)):
-        if given:
-            raise InputError(f"{flag} applies to 'identify stribeck' only")
     from identification.pem import PEMSettings
     from identification.two_mass import identify_two_mass, parse_initial
     from workbench.io import load_csv

@@ -62,7 +62,7 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = ("-O2",), key: str | Non
     if cc is None:
         return fun
     identity = (fun.serialize() if key is None else f"{fun.name()}|{key}").encode()
-    key = hashlib.sha256(identity + ca.__version__.encode() + " ".join(flags).encode()).hexdigest()[:24]
+    key = hashlib.sha256(identity + ca.__version__.encode() + " ".join((cc, *flags)).encode()).hexdigest()[:24]
     if key in _FAILED:
         return fun
     folder = cache_dir()
