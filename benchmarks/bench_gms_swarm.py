@@ -14,11 +14,11 @@ in ``search_bounds(4)`` from the same generator.
 
 Cases, each a whole-swarm evaluation of eq. 5.71 for the 50 particles:
 
-* (a) ours: ``identification.gms.swarm_cost`` (``studies.gms_pso._swarm_cost`` in older trees;
-  compiled rollout ``gms_mass_rollout``, thread map on 2 threads), called as the study calls it:
+* (a) ours: ``identification.gms.swarm_cost`` (compiled rollout ``gms_mass_rollout``, thread map
+  on 2 threads), called as the study calls it:
   ``evaluate(cost, swarm.T, m, u[None, :], v[None, :])``;
-* (b) the same Function built with a serial map (1 thread; the construction of ``swarm_cost``
-  copied here with the map's parallelisation changed; checked to give the same costs);
+* (b) the same Function with a serial map (``swarm_cost(..., parallelization='serial')``, 1 thread;
+  checked to give the same costs);
 * (c) the CasADi virtual machine: (a) and (b) in a subprocess with ``WORKBENCH_NO_COMPILE=1``
   (the rollout is then not compiled);
 * (d) the baseline: the discrete scheme of ``workbench.plants.friction`` (module notes, "Integration
@@ -75,13 +75,10 @@ from studies.gms_pso import GMSPSOSettings, force_record  # noqa: E402
 from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, gms_mass_rollout, simulate_gms_mass  # noqa: E402
 
-try:  # the swarm cost lives in identification.gms (it was studies.gms_pso._swarm_cost before)
-    from identification.gms import search_bounds  # noqa: E402
-    from identification.gms import swarm_cost as _swarm_cost  # noqa: E402
-    SWARM_COST = "identification.gms.swarm_cost"
-except ImportError:
-    from studies.gms_pso import _swarm_cost, search_bounds  # noqa: E402
-    SWARM_COST = "studies.gms_pso._swarm_cost"
+from identification.gms import search_bounds, swarm_cost  # noqa: E402
+
+SWARM_COST = "identification.gms.swarm_cost"
+_swarm_cost = swarm_cost
 
 BLOCKS = 4
 SETTINGS = GMSPSOSettings()
@@ -109,20 +106,8 @@ def make_data(seed: int):
 
 
 def serial_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
-    """The swarm cost (``identification.gms.swarm_cost``) with a serial map: its body, parallelisation changed."""
-    rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
-    theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
-    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    mapping = ca.Function("to_p", [theta], [ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]),
-                                                       10 ** theta[3], theta[4], weights / ca.sum1(weights),
-                                                       10 ** log_k)])
-    th = ca.MX.sym("theta", 5 + 2 * n_blocks)
-    m = ca.MX.sym("m")
-    u = ca.MX.sym("u", 1, n)
-    v = ca.MX.sym("v", 1, n)
-    _, y = rollout(ca.DM.zeros(2 + 2 * n_blocks), u, ca.vertcat(m, mapping(th)))
-    one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
-    return one.map("gms_swarm_cost_serial", "serial", particles, [1, 2, 3], [])
+    """The swarm cost (``identification.gms.swarm_cost``) with a serial map."""
+    return swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization="serial")
 
 
 def swarm_costs(fun, swarm, u, v):

@@ -47,11 +47,12 @@ def to_params(theta, n_blocks: int) -> GMSParameters:
 
 
 @lru_cache(maxsize=8)
-def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
+def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
+               parallelization: str = "thread") -> ca.Function:
     """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``: eq. 5.71 for the swarm.
 
-    The one-particle cost (around the compiled rollout) is mapped over the particles on two threads;
-    ``m``, ``u`` and ``v`` are shared by all particles.
+    The one-particle cost (around the compiled rollout) is mapped over the particles, on two threads
+    by default (``parallelization='serial'`` for one); ``m``, ``u`` and ``v`` are shared by all.
     """
     rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
@@ -65,7 +66,8 @@ def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) 
     v = ca.MX.sym("v", 1, n)
     _, y = rollout(ca.DM.zeros(2 + 2 * n_blocks), u, ca.vertcat(m, mapping(th)))
     one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
-    return one.map("gms_swarm_cost", "thread", particles, [1, 2, 3], [], {"max_num_threads": 2})
+    options = {"max_num_threads": 2} if parallelization == "thread" else {}
+    return one.map(f"gms_swarm_cost_{parallelization}", parallelization, particles, [1, 2, 3], [], options)
 
 
 @dataclass
