@@ -74,9 +74,16 @@ def _exp(v):
     return ca.exp(v) if isinstance(v, (ca.SX, ca.MX, ca.DM)) else np.exp(v)
 
 
+TINY_SPEED = 1e-300
+"""``|v|`` is floored here before the power: ``(|v|/V_S)^sigma_S`` is unchanged in double precision, but
+its derivative with respect to ``sigma_S`` (``... * log|v|``) stays finite at rest instead of NaN."""
+
+
 def stribeck(v, F_S, F_C, V_S, sigma_S):
     """``s(v)`` of eq. 5.5 for numpy arrays or CasADi expressions (any argument may be symbolic)."""
-    return F_C + (F_S - F_C) * _exp(-((_abs(v) / V_S) ** sigma_S))
+    symbolic = isinstance(v, (ca.SX, ca.MX, ca.DM))
+    speed = ca.fmax(_abs(v), TINY_SPEED) if symbolic else np.maximum(_abs(v), TINY_SPEED)
+    return F_C + (F_S - F_C) * _exp(-((speed / V_S) ** sigma_S))
 
 
 def stribeck_curve(v, params: StribeckParameters = THESIS_STRIBECK):
