@@ -47,7 +47,7 @@ REGISTRY: dict[str, StudyInfo] = {
             name="pem",
             title="Open-loop prediction-error identification of the two-mass ECP 205 plant, repeated trials per inertia ratio",
             regenerates=("Table 3.1 'Open Loop'", "Table 3.2 'Open Loop'", "Fig 3.7", "Fig 3.8"),
-            runtime_full="~30 s",
+            runtime_full="~10 s",
             runtime_quick="~5 s",
             module="studies.pem",
         ),
@@ -56,7 +56,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Iterative feedback tuning of the two-mass motor: the thesis' CGT-based IFT, conventional IFT, "
                   "oracle and one-experiment tune-and-identify",
             regenerates=("Table 3.1", "Table 3.2", "Figs 3.9-3.22"),
-            runtime_full="~2 min",
+            runtime_full="~30 s",
             runtime_quick="~10 s",
             module="studies.ift",
         ),
@@ -73,7 +73,7 @@ REGISTRY: dict[str, StudyInfo] = {
             name="gms-pso",
             title="Particle-swarm identification of the GMS friction model for 1 to 6 elementary blocks",
             regenerates=("Table 5.1", "Fig 5.8", "Fig 5.9"),
-            runtime_full="~1 min",
+            runtime_full="~40 s",
             runtime_quick="~5 s",
             module="studies.gms_pso",
         ),
@@ -82,8 +82,8 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Friction-model comparison: every property of Table 2.2 decided by a numerical experiment for the "
                   "static, Dahl, LuGre and GMS models",
             regenerates=("Table 2.2", "Fig 2.11"),
-            runtime_full="~15 s",
-            runtime_quick="~8 s",
+            runtime_full="~6 s",
+            runtime_quick="~5 s",
             module="studies.friction_models",
         ),
     )
