@@ -11,7 +11,7 @@ rig ``VirtualECP205(THESIS_RATIO_1_1, rng)`` (default sensor: 0.01 rad/s noise, 
 Ours, one accepted iteration as ``identification.ift.tune``'s loop body does it with
 ``IFTSettings(method='thesis')`` (safeguards off): ``k = gains(rho)``; ``data =
 rig.run_controller(two_dof_controller(k, TwoDOFSettings()), u_m)``; ``J, grad, R =
-output_gradient(data, rho, settings)``; tune's failure test (``_failure``) and the stability flag it
+output_gradient(data, rho, settings)``; tune's failure tests (``_before_experiment``, ``_after_experiment``) and the stability flag it
 records (``loop_is_stable``); the update of eq. 3.48 with the new gains (``_update``).
 Timed whole and in pieces: experiment, ``regressors``, ``loop_filter`` (T_o applied to the 6 regressor
 rows) and the rest (M, gains, gradient and R, stability flag, update), plus the compiled kernels
@@ -112,11 +112,11 @@ def ours_iteration(rig, rho, u_m, settings: IFTSettings):
     k = gains(rho)
     data = rig.run_controller(two_dof_controller(k, ctrl), u_m)
     J, grad, R, _ = output_gradient(data, rho, settings)
-    failure = ift._failure(rho, J, grad, R, [])
+    failure = ift._before_experiment(rho, k, settings) or ift._after_experiment(J, [], None, settings.safeguards)
     stable = loop_is_stable(plant_from_rho(rho), k, ctrl)
-    direction = grad / np.where(R > 0, R, 1.0)
+    direction = ift._direction(grad, R, settings.update)
     new, k_new = ift._update(rho, k, settings.step_size * direction, settings, ctrl)
-    return dict(J=J, grad=grad, R=R, rho_new=new, k_new=k_new, stable=stable, failure=failure, data=data)
+    return dict(J=J, grad=grad, R=np.diag(R), rho_new=new, k_new=k_new, stable=stable, failure=failure, data=data)
 
 
 def ours_rest(data, rho, r, y_m, filtered, settings: IFTSettings):
@@ -131,9 +131,9 @@ def ours_rest(data, rho, r, y_m, filtered, settings: IFTSettings):
     k = gains(rho)
     plant_from_rho(rho)
     grad, R, J = numpy_part(y_m, data.y, filtered, M)
-    ift._failure(rho, J, grad, R, [])
+    ift._before_experiment(rho, k, settings) or ift._after_experiment(J, [], None, settings.safeguards)
     stable = loop_is_stable(plant_from_rho(rho), k, ctrl)
-    direction = grad / np.where(R > 0, R, 1.0)
+    direction = ift._direction(grad, R, settings.update)
     new, k_new = ift._update(rho, k, settings.step_size * direction, settings, ctrl)
     return J, grad, R, new, k_new, stable
 
@@ -141,10 +141,10 @@ def ours_rest(data, rho, r, y_m, filtered, settings: IFTSettings):
 def numpy_part(y_m, y, filtered, M):
     """The numpy lines of ``gain_gradient``: ``d_ytilde``, gradient, R and J."""
     e = y_m - y
+    n = e.size
     with np.errstate(over="ignore", invalid="ignore"):
-        d_ytilde = -(filtered.T @ M)
-        gradient = np.mean(e[:, None] * d_ytilde, axis=0)
-        R = np.mean(d_ytilde**2, axis=0)
+        gradient = -(M.T @ (filtered @ e)) / n
+        R = M.T @ (filtered @ filtered.T) @ M / n
     return gradient, R, cost(y_m, y)
 
 
@@ -156,9 +156,9 @@ def identify_iteration(rig, rho, u_m, settings: IFTSettings, warm: bool):
     data = rig.run_controller(two_dof_controller(k, ctrl), u_m)
     rho[2:] = ift._identify_plant(data, rho, warm=warm)
     J, grad, R, _ = ift.gain_gradient(data, k, np.eye(6), ctrl, plant=plant_from_rho(rho))
-    ift._failure(rho, J, grad, R, [])
+    ift._after_experiment(J, [], None, settings.safeguards)
     loop_is_stable(plant_from_rho(rho), k, ctrl)
-    direction = grad / np.where(R > 0, R, 1.0)
+    direction = ift._direction(grad, R, settings.update)
     return ift._update(rho, k, settings.step_size * direction, settings, ctrl)
 
 

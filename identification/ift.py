@@ -17,7 +17,8 @@ obtain differently:
   previous iteration); ``T_o`` comes from that model and the six gains ``k`` are tuned directly
   (``M = I``), so identification no longer rests on the rank-6 map ``k(rho)``.
 
-The update is eq. 3.48 with the diagonal ``R`` of eq. 3.50.
+The update is eq. 3.48 with the diagonal ``R`` of eq. 3.50 (or, as an option, the full Gauss-Newton
+matrix).
 """
 
 from __future__ import annotations
@@ -217,6 +218,9 @@ class IFTSettings:
         Iterations (thesis: 40 for ratio 1:1, 70 for 1:3).
     step_size : float
         ``gamma`` of eq. 3.48 (the thesis does not give it).
+    update : {'diagonal', 'gauss-newton'}
+        ``R`` of eq. 3.48: the diagonal of eq. 3.50 (thesis), or the full Gauss-Newton matrix with a
+        little Levenberg damping (its null direction, the rank-6 map ``k(rho)``, gets no step).
     controller_gradient : {'exact', 'step3'}
         ``M`` by CasADi, or the thesis' printed (approximate) Step-3 gradients.
     safeguards : Safeguards
@@ -229,6 +233,7 @@ class IFTSettings:
     iterations: int = 40
     step_size: float = 0.5
     controller_gradient: str = "exact"
+    update: str = "diagonal"
     safeguards: Safeguards = Safeguards()
     controller: TwoDOFSettings = TwoDOFSettings()
 
@@ -239,6 +244,8 @@ class IFTSettings:
             raise InputError(f"iterations must be a positive integer, got {self.iterations!r}")
         if not (self.step_size > 0):
             raise InputError(f"step_size must be > 0, got {self.step_size!r}")
+        if self.update not in ("diagonal", "gauss-newton"):
+            raise InputError(f"update must be 'diagonal' or 'gauss-newton', got {self.update!r}")
         if self.controller_gradient not in ("exact", "step3"):
             raise InputError(f"controller_gradient must be 'exact' or 'step3', got {self.controller_gradient!r}")
 
@@ -332,10 +339,11 @@ def cost(y_m, y) -> float:
 
 def output_gradient(data: ExperimentData, rho, settings: IFTSettings, rig: Experiment | None = None,
                     truth: TwoMassParameters | None = None) -> tuple[float, np.ndarray, np.ndarray, int]:
-    """Cost, its gradient w.r.t. ``rho`` (eq. 3.49) and the ``R`` diagonal (eq. 3.50) from one record.
+    """Cost, its gradient w.r.t. ``rho`` (eq. 3.49) and the Gauss-Newton matrix ``R`` from one record.
 
     ``T_o`` comes from ``rho`` itself (``thesis``), the true plant (``oracle``) or two gradient
-    experiments on ``rig`` (``conventional``). Returns ``(J, dJ/drho, diag R, extra experiments)``.
+    experiments on ``rig`` (``conventional``). Returns ``(J, dJ/drho, R, extra experiments)``; eq. 3.50's
+    ``R`` is the diagonal of this ``R``.
     """
     rho = np.asarray(rho, dtype=float)
     M = np.array(gain_jacobian()(rho)) if settings.controller_gradient == "exact" else step3_M(rho)
@@ -348,7 +356,7 @@ def output_gradient(data: ExperimentData, rho, settings: IFTSettings, rig: Exper
 
 
 def gain_gradient(data: ExperimentData, k, M, ctrl: TwoDOFSettings, plant=None, rig: Experiment | None = None):
-    """``J``, ``dJ/dtheta``, ``diag R`` and extra experiments for parameters ``theta`` with ``dk/dtheta = M``.
+    """``J``, ``dJ/dtheta``, Gauss-Newton ``R`` and extra experiments for parameters with ``dk/dtheta = M``.
 
     ``dy/dtheta = T_o (r^T M)``: the regressor filtered by ``T_o`` of ``plant`` (noise free), or by the
     rig through two gradient experiments when ``plant`` is None.
@@ -363,7 +371,7 @@ def gain_gradient(data: ExperimentData, k, M, ctrl: TwoDOFSettings, plant=None, 
     with np.errstate(over="ignore", invalid="ignore"):  # an unstable T-hat overflows: reported by tune
         # d ytilde/d theta = -(F^T M) with F = T_o r (6 x N): reduce with F before multiplying by M.
         gradient = -(M.T @ (filtered @ e)) / n
-        R = np.einsum("ij,ij->j", M, (filtered @ filtered.T) @ M) / n
+        R = M.T @ (filtered @ filtered.T) @ M / n  # Gauss-Newton matrix; eq. 3.50 keeps its diagonal
     return cost(y_m, data.y), gradient, R, extra
 
 
@@ -488,7 +496,7 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
             best_data = data
         if progress:
             progress(iteration, J, used_rho, True)
-        direction = grad / np.where(R > 0, R, 1.0)
+        direction = _direction(grad, R, settings.update)
         good = (used_rho, used_k, direction, J)
         rho, k = _update(rho, k, gamma * direction, settings, ctrl)
     accepted = [h for h in history if not h.rejected]
@@ -498,6 +506,18 @@ def tune(rig: Experiment, rho0, u_m, settings: IFTSettings, truth: TwoMassParame
     return IFTResult(history=history, rho=rho, k=k, best=best, experiments=experiments, status=status,
                      settings=settings, first_data=first, last_data=last, best_data=best_data, backoffs=backoffs,
                      final_step_size=gamma)
+
+
+def _direction(grad: np.ndarray, R: np.ndarray, update: str) -> np.ndarray:
+    """``R^-1 grad`` for the update of eq. 3.48 (``R`` the full Gauss-Newton matrix)."""
+    diag = np.diag(R).copy()
+    diag[diag <= 0] = 1.0
+    if update == "diagonal":
+        return grad / diag
+    scale = np.sqrt(diag)  # solve in scaled coordinates: entries of rho span six decades
+    scaled = R / np.outer(scale, scale)
+    damping = 1e-6 * np.trace(scaled) / scaled.shape[0]
+    return np.linalg.solve(scaled + damping * np.eye(scaled.shape[0]), grad / scale) / scale
 
 
 def _before_experiment(rho, k, settings: IFTSettings) -> str | None:

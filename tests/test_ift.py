@@ -136,3 +136,18 @@ def test_bad_settings():
         IFTSettings(method="magic")
     with pytest.raises(InputError, match="oracle"):
         tune(noise_free_rig(), RHO0, np.zeros(10), IFTSettings(method="oracle"))
+
+
+def test_update_directions_against_numpy():
+    """Eq. 3.48: the thesis' diagonal R divides the gradient entry-wise; 'gauss-newton' solves with the full R."""
+    from identification.ift import _direction
+
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(50, 7)) * np.logspace(-3, 2, 7)  # columns spanning five decades, like rho
+    R = A.T @ A / 50
+    grad = rng.normal(size=7)
+    np.testing.assert_allclose(_direction(grad, R, "diagonal"), grad / np.diag(R), rtol=1e-14)
+    # up to the Levenberg damping (1e-6 of the scaled diagonal)
+    np.testing.assert_allclose(_direction(grad, R, "gauss-newton"), np.linalg.solve(R, grad), rtol=1e-4)
+    with pytest.raises(InputError, match="update"):
+        IFTSettings(update="newton")
