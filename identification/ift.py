@@ -219,8 +219,8 @@ class IFTSettings:
     step_size : float
         ``gamma`` of eq. 3.48 (the thesis does not give it).
     update : {'diagonal', 'gauss-newton'}
-        ``R`` of eq. 3.48: the diagonal of eq. 3.50 (thesis), or the full Gauss-Newton matrix with a
-        little Levenberg damping (its null direction, the rank-6 map ``k(rho)``, gets no step).
+        ``R`` of eq. 3.48: the diagonal of eq. 3.50 (thesis), or the full Gauss-Newton matrix, solved
+        for the minimum-norm step (its null direction, the rank-6 map ``k(rho)``, gets no step).
     controller_gradient : {'exact', 'step3'}
         ``M`` by CasADi, or the thesis' printed (approximate) Step-3 gradients.
     safeguards : Safeguards
@@ -516,8 +516,8 @@ def _direction(grad: np.ndarray, R: np.ndarray, update: str) -> np.ndarray:
         return grad / diag
     scale = np.sqrt(diag)  # solve in scaled coordinates: entries of rho span six decades
     scaled = R / np.outer(scale, scale)
-    damping = 1e-6 * np.trace(scaled) / scaled.shape[0]
-    return np.linalg.solve(scaled + damping * np.eye(scaled.shape[0]), grad / scale) / scale
+    # Minimum-norm solution: directions R cannot see (the null direction of k(rho)) get no step.
+    return np.linalg.lstsq(scaled, grad / scale, rcond=1e-8)[0] / scale
 
 
 def _before_experiment(rho, k, settings: IFTSettings) -> str | None:

@@ -147,7 +147,13 @@ def test_update_directions_against_numpy():
     R = A.T @ A / 50
     grad = rng.normal(size=7)
     np.testing.assert_allclose(_direction(grad, R, "diagonal"), grad / np.diag(R), rtol=1e-14)
-    # up to the Levenberg damping (1e-6 of the scaled diagonal)
-    np.testing.assert_allclose(_direction(grad, R, "gauss-newton"), np.linalg.solve(R, grad), rtol=1e-4)
+    np.testing.assert_allclose(_direction(grad, R, "gauss-newton"), np.linalg.solve(R, grad), rtol=1e-8)
+    # a rank-deficient R (one direction unseen, like the null direction of k(rho)) gets no step along it
+    U = np.linalg.qr(rng.normal(size=(7, 7)))[0]
+    R_singular = U[:, :6] @ np.diag(np.logspace(0, 2, 6)) @ U[:, :6].T
+    step = _direction(grad, R_singular, "gauss-newton")
+    # (minimum norm in the scaled coordinates D x with D^2 = diag R: orthogonal to D u_7)
+    d2 = np.diag(R_singular)
+    assert abs(U[:, 6] @ (d2 * step)) < 1e-8 * np.linalg.norm(d2 * step)
     with pytest.raises(InputError, match="update"):
         IFTSettings(update="newton")
