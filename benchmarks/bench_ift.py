@@ -82,7 +82,7 @@ from identification.linear import two_mass_initial_guess  # noqa: E402
 from identification.pem import PEMSettings, pem  # noqa: E402
 from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.controllers.cgt import gain_jacobian  # noqa: E402
-from workbench.controllers.two_dof import TwoDOFSettings, feedback_step, two_dof_controller  # noqa: E402
+from workbench.controllers.two_dof import TwoDOFSettings, two_dof_controller  # noqa: E402
 from workbench.experiment import ExperimentData, SensorSettings, VirtualECP205, _closed_loop_rollout  # noqa: E402
 from workbench.plants.torsional import THESIS_RATIO_1_1, TwoMassParameters, two_mass_model  # noqa: E402
 

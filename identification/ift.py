@@ -200,11 +200,6 @@ class Safeguards:
     backoff: bool = False
     backoff_factor: float = 2.0
 
-    @property
-    def any(self) -> bool:
-        """Whether any safeguard is on."""
-        return self.project_gains or self.stability_check or self.max_relative_step is not None or self.backoff
-
 
 @dataclass(frozen=True)
 class IFTSettings:
@@ -252,7 +247,25 @@ class IFTSettings:
 
 @dataclass
 class IFTIteration:
-    """One iteration: the estimates used, the measured cost and what the update did."""
+    """One iteration: the estimates used, the measured cost and what the update did.
+
+    Attributes
+    ----------
+    rho : ndarray
+        Estimates of the iteration's experiment.
+    J : float
+        Its measured cost (eq. 3.27); NaN if the experiment could not run.
+    gradient : ndarray
+        ``dJ/drho`` (or ``dJ/dk`` for 'identify'); NaN when rejected.
+    experiments : int
+        Experiments run so far, this iteration's included.
+    k : ndarray
+        Controller gains of the experiment.
+    stable_estimate : bool
+        Whether the loop built from the estimates (the ``T-hat`` of eq. 3.52) is stable.
+    rejected : bool
+        Whether the iteration failed (unstable rig, J rise, non-finite gradient) and was not used.
+    """
 
     rho: np.ndarray
     J: float

@@ -106,6 +106,16 @@ class StudyContext:
         """Path of a PNG figure in the study folder."""
         return self.folder / f"{name}.png"
 
+    def save_figure(self, fig, name: str) -> Path:
+        """Lay out, save (PNG, 120 dpi) and close a matplotlib figure; returns its path."""
+        import matplotlib.pyplot as plt
+
+        path = self.figure_path(name)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        return path
+
 
 def render_table_md(title: str, result: dict) -> str:
     """Markdown with every thesis table of ``result['tables']`` (thesis beside ours), checks and notes."""

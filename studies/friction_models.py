@@ -38,7 +38,6 @@ Transition (non-local memory)
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import matplotlib
@@ -400,7 +399,7 @@ def run(context: StudyContext) -> dict:
     if not findings:
         findings.append("Every verdict agrees with Table 2.2.")
     findings.append(
-        f"Frictional lag: loop area over bounding box at 2.5 / 7.5 / 10 Hz: "
+        "Frictional lag: loop area over bounding box at 2.5 / 7.5 / 10 Hz: "
         + "; ".join(f"{m} " + " / ".join(f"{measures[f'Friction lag area at {f:g} Hz'][m]:.3g}"
                                            for f in LAG_FREQUENCIES) for m in MODELS)
         + ". The GMS lag comes from its slip rate C / s(v) (time constant s/C = 8-44 ms); LuGre's bristle time "
@@ -463,9 +462,7 @@ def _figures(context: StudyContext, data, M: _Models) -> None:
     for a in axes.ravel():
         a.grid(alpha=0.3)
     fig.suptitle("Fig. 2.11 (regenerated): GMS model, thesis parameters")
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_2_11_gms"), dpi=110)
-    plt.close(fig)
+    context.save_figure(fig, "fig_2_11_gms")
 
     fig, axes = plt.subplots(2, 3, figsize=(15, 8))
     for m in MODELS:
@@ -489,9 +486,7 @@ def _figures(context: StudyContext, data, M: _Models) -> None:
     for a in axes.ravel():
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(context.figure_path("property_experiments"), dpi=110)
-    plt.close(fig)
+    context.save_figure(fig, "property_experiments")
 
 
 def _stair_points(data, model, M):

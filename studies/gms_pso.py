@@ -168,9 +168,7 @@ def _figure_data(context, t, u, v, v_model) -> None:
     ax_v.legend()
     for ax in (ax_u, ax_v):
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_5_8_data"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "fig_5_8_data")
 
 
 def _figure_costs(context, costs, floor, results) -> None:
@@ -191,6 +189,4 @@ def _figure_costs(context, costs, floor, results) -> None:
     ax_b.legend(fontsize=8)
     for ax in (ax_a, ax_b):
         ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_5_9_pso"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "fig_5_9_pso")

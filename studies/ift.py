@@ -354,9 +354,7 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     ax.set_title(f"Fig. {numbers[4]} (regenerated): performance index, inertia ratio {ratio}")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(context.figure_path(f"fig_{numbers[4].replace('.', '_')}_J_{key}"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, f"fig_{numbers[4].replace('.', '_')}_J_{key}")
     # Physical estimates and PI gains (Figs. 3.11-3.12 / 3.18-3.19)
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, name in zip(axes[:2], ("thesis_safeguarded", "identify")):
@@ -376,9 +374,7 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     axes[2].grid(alpha=0.3)
     axes[2].legend(fontsize=7)
     fig.suptitle(f"Figs. {numbers[2]}-{numbers[3]} (regenerated): convergence of estimates and gains, ratio {ratio}")
-    fig.tight_layout()
-    fig.savefig(context.figure_path(f"fig_{numbers[2].replace('.', '_')}_convergence_{key}"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, f"fig_{numbers[2].replace('.', '_')}_convergence_{key}")
     # Bode and pole-zero of estimated plants against the nominal (Figs. 3.9-3.10 / 3.16-3.17)
     plants = {"nominal (truth)": truth.vector(),
               "thesis safeguarded": plant_from_rho(results["thesis_safeguarded"].rho),
@@ -406,9 +402,7 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     ax_pz.set_title(f"Fig. {numbers[1]} (regenerated): discrete poles and zeros (ZOH, Ts = 0.01 s)")
     ax_pz.legend(fontsize=6)
     ax_pz.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(context.figure_path(f"fig_{numbers[0].replace('.', '_')}_bode_pz_{key}"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, f"fig_{numbers[0].replace('.', '_')}_bode_pz_{key}")
     # Initial and final tracking (Figs. 3.14-3.15 / 3.21-3.22)
     guarded = results["thesis_safeguarded"]
     fig, axes = plt.subplots(2, 2, figsize=(12, 6), sharex=True)
@@ -425,6 +419,4 @@ def _figures(context: StudyContext, ratio: str, truth: TwoMassParameters, result
     axes[0, 0].set_ylabel("velocity (rad/s)")
     axes[1, 0].set_ylabel("tracking error (rad/s)")
     fig.suptitle(f"Figs. {numbers[5]}-{numbers[6]} (regenerated): tracking, ratio {ratio}")
-    fig.tight_layout()
-    fig.savefig(context.figure_path(f"fig_{numbers[5].replace('.', '_')}_tracking_{key}"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, f"fig_{numbers[5].replace('.', '_')}_tracking_{key}")

@@ -186,6 +186,4 @@ def _figure_bode(context: StudyContext, mean_plants: dict) -> None:
     ax_m.legend(fontsize=8)
     for ax in (ax_m, ax_p):
         ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_3_8_bode"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "fig_3_8_bode")

@@ -323,9 +323,7 @@ def _figure_fits(context: StudyContext, v, s_true, fits, v_max) -> None:
     ax.set_title(f"Fig. 5.10(a) (regenerated): Stribeck curve and polynomial fits on [0, {v_max * 1e3:.3g}] mm/s")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_5_10a_stribeck_fits"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "fig_5_10a_stribeck_fits")
 
 
 def _figure_error(context: StudyContext, orders, fits, bounds, constrained) -> None:
@@ -341,9 +339,7 @@ def _figure_error(context: StudyContext, orders, fits, bounds, constrained) -> N
     ax.set_title("Fig. 5.10(b) (regenerated): modelling error against order")
     ax.grid(alpha=0.3, which="both")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(context.figure_path("fig_5_10b_error_vs_order"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "fig_5_10b_error_vs_order")
 
 
 def _figure_constrained(context: StudyContext, v, s_true, fits, constrained) -> None:
@@ -359,9 +355,7 @@ def _figure_constrained(context: StudyContext, v, s_true, fits, constrained) -> 
     ax.set_title("Shape-constrained polynomial fits (cvxpy)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(context.figure_path("constrained_fits"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "constrained_fits")
 
 
 def _figure_nlp(context: StudyContext, v, f_noisy, result, truth) -> None:
@@ -377,6 +371,4 @@ def _figure_nlp(context: StudyContext, v, f_noisy, result, truth) -> None:
     ax.set_title("Exponential Stribeck curve (eq. 5.5) fitted by IPOPT, record 0")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(context.figure_path("exponential_fit"), dpi=120)
-    plt.close(fig)
+    context.save_figure(fig, "exponential_fit")

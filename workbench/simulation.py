@@ -96,6 +96,7 @@ def cvodes_step(model: StateSpaceModel, Ts: float, abstol: float = 1e-12, reltol
     return ca.Function("F", [x0, u, p], [xf], ["x0", "u", "p"], ["xf"])
 
 
+@lru_cache(maxsize=64)
 def zoh_matrices(model: LinearStateSpaceModel, Ts: float, squarings: int = 10) -> ca.Function:
     """Exact-in-the-limit ZOH discretisation ``(p) -> (Phi, Gamma)`` of a linear model.
 

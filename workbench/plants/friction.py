@@ -756,13 +756,7 @@ def lugre_friction_response(params: LuGreParameters, v_of_t, Ts: float, substeps
     -------
     FrictionResponse
     """
-    if not isinstance(params, LuGreParameters):
-        raise InputError(f"params: expected LuGreParameters, got {type(params).__name__}")
-    v = _signal("v_of_t", v_of_t)
-    Ts = require_positive("Ts", Ts, "s")
-    rate = params.sigma_0 * float(np.max(np.abs(v))) / params.stribeck.F_C
-    return _velocity_response(lugre_velocity_model(), params.vector(), v, Ts, _auto_substeps(rate, Ts, substeps),
-                              float(z0))
+    return _continuous_response(_expect(params, LuGreParameters), v_of_t, Ts, substeps, z0)
 
 
 def dahl_friction_response(params: DahlParameters, v_of_t, Ts: float, substeps: int | None = None,
@@ -786,13 +780,7 @@ def dahl_friction_response(params: DahlParameters, v_of_t, Ts: float, substeps: 
     -------
     FrictionResponse
     """
-    if not isinstance(params, DahlParameters):
-        raise InputError(f"params: expected DahlParameters, got {type(params).__name__}")
-    v = _signal("v_of_t", v_of_t)
-    Ts = require_positive("Ts", Ts, "s")
-    rate = params.sigma * float(np.max(np.abs(v))) / params.F_C
-    return _velocity_response(dahl_velocity_model(), params.vector(), v, Ts, _auto_substeps(rate, Ts, substeps),
-                              float(F0))
+    return _continuous_response(_expect(params, DahlParameters), v_of_t, Ts, substeps, F0)
 
 
 def simulate_lugre_mass(params: LuGreParameters, mass: float, u, Ts: float, substeps: int = 10,
@@ -809,14 +797,7 @@ def simulate_lugre_mass(params: LuGreParameters, mass: float, u, Ts: float, subs
         ``mass <= 0``, a bad record/setting (naming it), or ``substeps`` too few for the velocity
         reached (checked after the run).
     """
-    if not isinstance(params, LuGreParameters):
-        raise InputError(f"params: expected LuGreParameters, got {type(params).__name__}")
-    mass = require_positive("mass", mass, "kg")
-    Ts, substeps = _check_step_settings(Ts, substeps)
-    result = simulate(lugre_mass_model(), np.concatenate([[mass], params.vector()]), _signal("u", u), Ts, x0=x0,
-                      method="rk4", substeps=substeps)
-    _check_rk4_stability(result, params.sigma_0 / params.stribeck.F_C, Ts / substeps)
-    return result
+    return _continuous_mass(_expect(params, LuGreParameters), mass, u, Ts, substeps, x0)
 
 
 def simulate_dahl_mass(params: DahlParameters, mass: float, u, Ts: float, substeps: int = 10,
@@ -831,13 +812,44 @@ def simulate_dahl_mass(params: DahlParameters, mass: float, u, Ts: float, subste
         ``mass <= 0``, a bad record/setting (naming it), or ``substeps`` too few for the velocity
         reached (checked after the run).
     """
-    if not isinstance(params, DahlParameters):
-        raise InputError(f"params: expected DahlParameters, got {type(params).__name__}")
+    return _continuous_mass(_expect(params, DahlParameters), mass, u, Ts, substeps, x0)
+
+
+def _expect(params, kind):
+    """``params`` if it is a ``kind``, else :class:`InputError` naming the argument."""
+    if not isinstance(params, kind):
+        raise InputError(f"params: expected {kind.__name__}, got {type(params).__name__}")
+    return params
+
+
+def _continuous_models(params):
+    """Velocity-driven model, mass model and fastest friction rate per unit speed (1/m) of LuGre or Dahl.
+
+    The rate is that of eq. 2.68 at ``s = F_C`` (LuGre) or of eq. 2.63 (Dahl): ``sigma |v| / F_C``.
+    """
+    if isinstance(params, LuGreParameters):
+        return lugre_velocity_model(), lugre_mass_model(), params.sigma_0 / params.stribeck.F_C
+    return dahl_velocity_model(), dahl_mass_model(), params.sigma / params.F_C
+
+
+def _continuous_response(params, v_of_t, Ts, substeps, state0) -> FrictionResponse:
+    """Friction of a LuGre or Dahl model for an imposed velocity record (one compiled RK4 rollout)."""
+    velocity_model, _, rate_per_speed = _continuous_models(params)
+    v = _signal("v_of_t", v_of_t)
+    Ts = require_positive("Ts", Ts, "s")
+    rate = rate_per_speed * float(np.max(np.abs(v)))
+    return _velocity_response(velocity_model, params.vector(), v, Ts, _auto_substeps(rate, Ts, substeps),
+                              float(state0))
+
+
+def _continuous_mass(params, mass, u, Ts, substeps, x0) -> SimulationResult:
+    """The mass of eq. 5.1 under LuGre or Dahl friction, fixed-step RK4, with the stability check."""
+    _, mass_model, rate_per_speed = _continuous_models(params)
     mass = require_positive("mass", mass, "kg")
     Ts, substeps = _check_step_settings(Ts, substeps)
-    result = simulate(dahl_mass_model(), np.concatenate([[mass], params.vector()]), _signal("u", u), Ts, x0=x0,
+    result = simulate(mass_model, np.concatenate([[mass], params.vector()]), _signal("u", u), Ts, x0=x0,
                       method="rk4", substeps=substeps)
-    _check_rk4_stability(result, params.sigma / params.F_C, Ts / substeps)
+    _check_rk4_stability(result, rate_per_speed, Ts / substeps)
     return result
 
 
