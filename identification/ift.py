@@ -200,6 +200,11 @@ class Safeguards:
     backoff: bool = False
     backoff_factor: float = 2.0
 
+    @property
+    def any(self) -> bool:
+        """Whether any safeguard is on (off in a run labelled "thesis as written")."""
+        return self.project_gains or self.stability_check or self.max_relative_step is not None or self.backoff
+
 
 @dataclass(frozen=True)
 class IFTSettings:
