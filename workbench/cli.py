@@ -61,9 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--spawn", action="store_true", help="also stream each recording to a Rerun viewer")
 
     ident = sub.add_parser("identify", help="identify a plant from measured data")
-    ident.add_argument("plant", choices=["torsional", "stribeck", "gms"],
+    ident.add_argument("plant", choices=["torsional", "stribeck", "gms", *_IDENTIFY_PLUGINS],
                        help="torsional: two-mass torsional drive; stribeck: polynomial Stribeck curve (eq. 5.15); "
-                            "gms: GMS friction of a mass (eq. 5.1-5.5) by particle swarm")
+                            "gms: GMS friction of a mass (eq. 5.1-5.5) by particle swarm"
+                            + "".join(f"; {name}: {_plugin(module).HELP}" for name, module in _IDENTIFY_PLUGINS.items()))
     ident.add_argument("--data", type=Path, required=True,
                        help="CSV with columns t (s), u (N m), y (rad/s) (torsional); v (m/s), f (N) (stribeck); "
                             "t (s), u (N), v (m/s) (gms)")
@@ -103,7 +104,39 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("--json", type=Path, help="write the result as JSON here")
     tune.add_argument("--duration", type=_positive_float("--duration"), default=150.0,
                       help="length of each experiment in s (default 150, at least 1)")
+
+    if _SIMULATE_PLUGINS:
+        simulate = sub.add_parser("simulate", help="simulate a controlled plant and report its tracking errors")
+        systems = simulate.add_subparsers(dest="system", required=True, parser_class=_Parser)
+        for name, module in _SIMULATE_PLUGINS.items():
+            plugin = _plugin(module)
+            plugin.configure(systems.add_parser(name, help=plugin.HELP))
     return parser
+
+
+# Subcommands that live in their own modules: each module has ``HELP`` (one line) and
+# ``run(args) -> int``; a ``simulate`` module also has ``configure(parser)``, an ``identify`` module
+# reads only the shared ``identify`` flags (``--data``, ``--json``, ``--seed``).  A module that is not
+# installed is left out.
+def _available(modules: dict[str, str]) -> dict[str, str]:
+    import importlib.util
+
+    return {name: module for name, module in modules.items() if importlib.util.find_spec(module) is not None}
+
+
+def _plugin(module: str):
+    import importlib
+
+    return importlib.import_module(module)
+
+
+_SIMULATE_PLUGINS = _available({
+    "friction": "workbench.commands.simulate_friction",
+    "suspension": "workbench.commands.simulate_suspension",
+})
+_IDENTIFY_PLUGINS = _available({
+    "mr-damper": "workbench.commands.identify_mr_damper",
+})
 
 
 def _block_counts(text: str) -> tuple[int, ...]:
@@ -328,6 +361,8 @@ def _identify(args) -> int:
         return _identify_stribeck(args)
     if args.plant == "gms":
         return _identify_gms(args)
+    if args.plant in _IDENTIFY_PLUGINS:
+        return _plugin(_IDENTIFY_PLUGINS[args.plant]).run(args)
     from identification.pem import PEMSettings
     from identification.two_mass import identify_two_mass, parse_initial
     from workbench.io import load_csv
@@ -550,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
             return _reproduce(args)
         if args.command == "tune":
             return _tune(args)
+        if args.command == "simulate":
+            return _plugin(_SIMULATE_PLUGINS[args.system]).run(args)
         return _identify(args)
     except InputError as error:
         print(f"workbench: error: {error}", file=sys.stderr)
