@@ -69,7 +69,7 @@ import numpy as np
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
 from workbench.plants.base import StateSpaceModel
-from workbench.plants.stribeck import THESIS_STRIBECK, StribeckParameters, stribeck
+from workbench.plants.stribeck import THESIS_STRIBECK, TINY_SPEED, StribeckParameters, stribeck
 from workbench.simulation import SimulationResult, discrete_rollout, simulate
 
 MAX_BLOCKS = 10
@@ -314,21 +314,34 @@ class DahlParameters:
 # --------------------------------------------------------------------------------------------------
 
 
-def _gms_blocks(F, slip, v_old, v_new, h, p):
-    """One GMS block update (module notes, step 2-3) on SX scalars; ``p`` is the GMS vector."""
-    n = len(F)
+def _gms_constants(p, h):
+    """Per-call constants of the GMS update (computed once per sample, not per substep)."""
+    n = (p.numel() - 5) // 2
     C, F_S, F_C, V_S, sigma_S = (p[i] for i in range(5))
-    s_new = stribeck(v_new, F_S, F_C, V_S, sigma_S)
+    return {"n": n, "F_C": F_C, "F_drop": F_S - F_C, "inv_V_S": 1.0 / V_S, "sigma_S": sigma_S, "hC": h * C,
+            "alpha": [p[5 + i] for i in range(n)], "hk": [h * p[5 + n + i] for i in range(n)],
+            "hC_alpha": [h * C * p[5 + i] for i in range(n)]}
+
+
+def _gms_blocks(F, slip, v_old, v_new, const):
+    """One GMS block update (module notes, step 2-3) on SX scalars; ``const`` from :func:`_gms_constants`.
+
+    The slip update ``(F + h C alpha sgn v) / (1 + h C / s)`` is written ``(F + h C alpha sgn v) s / (s + h C)``
+    (one division for all blocks) and ``(|v| / V_S)^sigma_S`` as ``exp(sigma_S log(|v| / V_S))``: the same
+    scheme, rounded differently in the last bits, about a third cheaper per substep.
+    """
+    speed = ca.fmax(ca.fabs(v_new), TINY_SPEED)
+    s_new = const["F_C"] + const["F_drop"] * ca.exp(-ca.exp(const["sigma_S"] * ca.log(speed * const["inv_V_S"])))
+    shrink = s_new / (s_new + const["hC"])
     sgn = ca.sign(v_new)
     crossed = v_old * v_new <= 0
     F_next, slip_next = [], []
-    for i in range(n):
-        alpha_i, k_i = p[5 + i], p[5 + n + i]
+    for i in range(const["n"]):
         slipping = ca.logic_and(slip[i] > 0.5, ca.logic_not(crossed))
-        stick_force = F[i] + h * k_i * v_new
-        slip_force = (F[i] + h * C * alpha_i * sgn) / (1 + h * C / s_new)
+        stick_force = F[i] + const["hk"][i] * v_new
+        slip_force = (F[i] + const["hC_alpha"][i] * sgn) * shrink
         force = ca.if_else(slipping, slip_force, stick_force)
-        breaks = ca.fabs(force) > alpha_i * s_new
+        breaks = ca.fabs(force) > const["alpha"][i] * s_new
         F_next.append(force)
         slip_next.append(ca.if_else(slipping, 1.0, ca.if_else(breaks, 1.0, 0.0)))
     return F_next, slip_next
@@ -378,10 +391,12 @@ def gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Function:
     F = [x0[2 + i] for i in range(n)]
     slip = [x0[2 + n + i] for i in range(n)]
     y = ca.vertcat(vel, _total(F))
+    const = _gms_constants(gms, h)
+    h_per_mass = h / mass
     for _ in range(substeps):
-        v_new = vel + h * (u - _total(F)) / mass
+        v_new = vel + h_per_mass * (u - _total(F))
         pos = pos + h * v_new
-        F, slip = _gms_blocks(F, slip, vel, v_new, h, gms)
+        F, slip = _gms_blocks(F, slip, vel, v_new, const)
         vel = v_new
     x_next = ca.vertcat(pos, vel, *F, *slip)
     return ca.Function("gms_mass_step", [x0, u, p], [x_next, y], ["x", "u", "p"], ["x_next", "y"])
@@ -415,8 +430,9 @@ def gms_friction_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Functi
     slip = [x0[n + i] for i in range(n)]
     y = _total(F)
     v_old = x0[2 * n]
+    const = _gms_constants(p, h)
     for _ in range(substeps):
-        F, slip = _gms_blocks(F, slip, v_old, v, h, p)
+        F, slip = _gms_blocks(F, slip, v_old, v, const)
         v_old = v
     x_next = ca.vertcat(*F, *slip, v)
     return ca.Function("gms_friction_step", [x0, v, p], [x_next, y], ["x", "u", "p"], ["x_next", "y"])
