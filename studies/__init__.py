@@ -86,5 +86,50 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~5 s",
             module="studies.friction_models",
         ),
+        StudyInfo(
+            name="suspension-lq",
+            title="LQ-based semi-active MR suspension: passive, robust LQ with dissipativity (active, + adaptive inverse "
+                  "by forward / inverse modelling, clipped-optimal) on the thesis' 50 s road, ISO 2631-1 W_k",
+            regenerates=("Table 4.1", "Figs 4.4-4.11"),
+            runtime_full="~30 s",
+            runtime_quick="~15 s",
+            module="studies.suspension_lq",
+        ),
+        StudyInfo(
+            name="suspension-skyhook",
+            title="Fully adaptive semi-active suspension: adaptive skyhook (active, and with the auxiliary error chi) "
+                  "with adaptive inverse MR control by forward and inverse modelling; ISO 2631 W_k; robustness",
+            regenerates=("Table 4.2", "Figs 4.14-4.19"),
+            runtime_full="~40 s",
+            runtime_quick="~15 s",
+            module="studies.suspension_skyhook",
+        ),
+        StudyInfo(
+            name="pso-vs-nlp",
+            title="GMS identification compared: particle swarm, multi-start smoothed NLP with exact sensitivities, "
+                  "and PSO-seeded NLP, scored on the hybrid model over several seeds",
+            regenerates=("Table 5.1 (PSO estimates beside NLP and PSO+NLP)",),
+            runtime_full="~70 s",
+            runtime_quick="~10 s",
+            module="studies.pso_vs_nlp",
+        ),
+        StudyInfo(
+            name="mr-identification",
+            title="MR damper identification on simulated data: batch least squares with standard deviations, recursive "
+                  "forward model with adaptive observer, 10-term polynomial inverse model",
+            regenerates=("Table 4.3 (shape)", "Figs 4.20-4.24"),
+            runtime_full="~15 s",
+            runtime_quick="~8 s",
+            module="studies.mr_identification",
+        ),
+        StudyInfo(
+            name="friction-control",
+            title="Adaptive GMS friction compensation (velocity and position) against PD and PID, with robustness "
+                  "runs (6 blocks, LuGre, noise, no robustifying term)",
+            regenerates=("Section 5.6.3 RMS errors", "Table 5.2 'Initial', 'Converged'", "Figs 5.11-5.16"),
+            runtime_full="~25 s",
+            runtime_quick="~10 s",
+            module="studies.friction_control",
+        ),
     )
 }

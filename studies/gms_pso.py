@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from identification.gms import chosen_block_count, identify_gms, swarm_cost  # noqa: E402
+from identification.gms_fisher import identifiability, input_sweep, sensitivity_comparison  # noqa: E402
 from identification.pso import PSOSettings  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
 from workbench.compile import evaluate  # noqa: E402
@@ -53,6 +54,10 @@ class GMSPSOSettings:
         Block counts tried (thesis: 1 to 6).
     swarm : PSOSettings
         The thesis' swarm.
+    sweep_amplitudes, sweep_rest_times : tuple of float
+        Identifiability sweep (:func:`identification.gms_fisher.input_sweep`): push amplitudes (N, around
+        ``F_S = 1.05`` N) and rest times (s, from "barely stops" to "sticks ~20 % of the time") of a
+        stick-slip force, each record ``duration`` s long, 50 ms pushes.
     """
 
     duration: float = 4.0
@@ -65,9 +70,12 @@ class GMSPSOSettings:
     noise_std: float = 1e-4
     block_counts: tuple = (1, 2, 3, 4, 5, 6)
     swarm: PSOSettings = PSOSettings()
+    sweep_amplitudes: tuple = (1.1, 1.3, 1.6)
+    sweep_rest_times: tuple = (0.02, 0.1, 0.3)
 
 
-QUICK = GMSPSOSettings(duration=1.0, block_counts=(2, 4), swarm=PSOSettings(particles=12, iterations=6))
+QUICK = GMSPSOSettings(duration=1.0, block_counts=(2, 4), swarm=PSOSettings(particles=12, iterations=6),
+                       sweep_amplitudes=(1.3,), sweep_rest_times=(0.02, 0.3))
 
 
 def force_record(rng: np.random.Generator, settings: GMSPSOSettings) -> np.ndarray:
@@ -143,14 +151,64 @@ def run(context: StudyContext) -> dict:
            "noise floor, so the ranking of block counts reflects the search as much as the model: the choice is "
            "inconclusive on this budget."))
     _figure_costs(context, costs, floor, results)
+    bounds = identifiability(THESIS_GMS, settings.mass, u, settings.Ts, settings.noise_std, substeps=settings.substeps)
+    sweep = input_sweep(THESIS_GMS, settings.mass, context.rng(2), settings.sweep_amplitudes, settings.sweep_rest_times,
+                        settings.duration, settings.Ts, settings.noise_std, substeps=settings.substeps)
+    crb = bounds.to_json()
+    pct = lambda x: None if x is None or not np.isfinite(x) else 100 * x  # noqa: E731
+    findings.append(
+        f"Identifiability of this record at the true parameters (Cramer-Rao, noise {settings.noise_std:g} m/s; smoothed "
+        f"model eps {bounds.eps:g}, {bounds.smoothing_gap:.2g} m/s RMS from the hybrid one): the mass sticks "
+        f"{100 * bounds.stick_fraction:.1f} % of the time; {bounds.rank} of {bounds.dimension} directions identifiable; "
+        "relative std " + ", ".join(f"{n} {'unidentifiable' if v is None else f'{100 * v:.2g} %'}"
+                                    for n, v in crb["crb_relative_std"].items())
+        + ". The input sweep (stick-slip force, table 'Identifiability against the input') shows what it takes: "
+        "rests long enough for the mass to stick make the block parameters identifiable.")
+    names = THESIS_GMS.names()
+    derivatives = sensitivity_comparison(THESIS_GMS, settings.mass, u[:1000], settings.Ts, substeps=settings.substeps)
+    steps = derivatives["relative_steps"]
+    column = lambda key, k: [v[k] for v in derivatives[key].values()]  # noqa: E731
+    findings.append(
+        "Why the bounds use the smoothed model (first 1 s of this record, table 'Derivatives of the velocity'): the "
+        "hybrid velocity is piecewise smooth in the parameters, with jumps where a stick/slip event moves by one "
+        f"integration step. With the smallest step ({steps[-1]:g}) the central differences equal the hybrid rollout's "
+        f"AD derivative (relative difference < 1e-4, no event moved) for "
+        f"{sum(x < 1e-4 for x in column('hybrid_ad_vs_fd', -1))} of {len(names)} parameters; with a step of "
+        f"{steps[0]:g} (the scale of the Cramer-Rao "
+        "bounds) events move and the differences depart from that derivative (median "
+        f"{np.median(column('hybrid_ad_vs_fd', 0)):.2f}, up to {max(column('hybrid_ad_vs_fd', 0)):.2f}). The smoothed "
+        f"model's sensitivities (eps {derivatives['eps']:g}) are closer to the {steps[0]:g} differences (median "
+        f"{np.median(column('smoothed_vs_fd', 0)):.2f}): they describe how the velocity changes over parameter changes "
+        "that move events, which the hybrid AD derivative cannot. They are checked against the smoothed model's own "
+        "central differences in tests/test_gms_fisher.py.")
+    comparisons_extra = {
+        "Cramer-Rao bounds at the true parameters, this record": {
+            "columns": ["true value", "CRB std", "CRB std (%)"],
+            "rows": {n: [float(val), crb["crb_std"][n], pct(crb["crb_relative_std"][n])]
+                     for n, val in zip(names, THESIS_GMS.vector())}},
+        "Identifiability against the input (stick-slip force; CRB std in % per parameter)": {
+            "columns": ["stick fraction (%)", "identifiable directions", "eps", "valid"] + list(names),
+            "rows": {f"A = {row['amplitude']:g} N, rest {row['rest_time']:g} s":
+                     [100 * row["stick_fraction"], f"{row['rank']}/{len(names) - 1}", row["eps"], row["valid"]]
+                     + [pct(row["relative_std"][n]) for n in names] for row in sweep}},
+        "Derivatives of the velocity: hybrid AD and smoothed AD against central differences of the hybrid rollout "
+        "(relative difference)": {
+            "columns": [f"hybrid AD vs FD {h:g}" for h in steps] + [f"smoothed AD vs FD {h:g}" for h in steps]
+                       + [f"FD {b:g} vs FD {a:g}" for a, b in zip(steps, steps[1:])],
+            "rows": {n: derivatives["hybrid_ad_vs_fd"][n] + derivatives["smoothed_vs_fd"][n] + derivatives["fd_vs_fd"][n]
+                     for n in names}},
+    }
     context.recording.set_default_layout(time_series=["gms_pso/velocity"] if four is not None else [],
                                          iteration_series=[f"gms_pso/J_per_iteration/blocks_{b}" for b in costs],
                                          text=["table"])
     return {"settings": settings, "tables": tables, "checks": checks, "findings": findings,
             "comparisons": {"Best J after the swarm, per block count": {
                 "columns": ["best J (m/s)^2", "J / noise floor", "particle evaluations"],
-                "rows": {f"{b} block(s)": [costs[b], costs[b] / floor, results[b].nfev] for b in costs}}},
-            "extra": {"noise_floor": floor, "chosen_blocks": chosen,
+                "rows": {f"{b} block(s)": [costs[b], costs[b] / floor, results[b].nfev] for b in costs}},
+                **comparisons_extra},
+            "extra": {"noise_floor": floor, "chosen_blocks": chosen, "identifiability": crb,
+                      "identifiability_sweep": sweep,
+                      "derivative_comparison": derivatives,
                       "best_theta": {b: r.x.tolist() for b, r in results.items()},
                       "J_history": {b: r.history.tolist() for b, r in results.items()}}}
 

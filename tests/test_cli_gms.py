@@ -74,3 +74,28 @@ def test_flags_of_another_plant_are_rejected(record, tmp_path, plant, flags, fra
     out = tmp_path / "x.json"
     assert main(["identify", plant, "--data", str(record), "--json", str(out)] + flags) == 2
     assert fragment in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("method", ["nlp", "pso+nlp"])
+def test_nlp_methods_report_hybrid_cost_and_cramer_rao_bounds(record, tmp_path, method, capsys):
+    out = tmp_path / f"{method}.json"
+    code = main(["identify", "gms", "--data", str(record), "--blocks", "1", "--method", method, "--json", str(out)])
+    result = json.loads(out.read_text())
+    assert code == (0 if result["success"] or method == "pso+nlp" else 1)
+    assert result["method"] == method and set(result["cost_per_block_count"]) == {"1"}
+    assert set(result["crb_std"]) == set(result["params"])
+    assert result["identifiability"]["noise_std"] == pytest.approx(np.sqrt(result["cost"]))
+    # the reported cost is the hybrid model's, recomputed here from the file and the parameters
+    from workbench.io import load_csv
+    from workbench.plants.friction import GMSParameters
+    data = load_csv(record, columns=("t", "u", "v"))
+    v = simulate_gms_mass(GMSParameters.from_vector(list(result["params"].values())), 1.0, data.u, data.Ts).v
+    assert result["cost"] == pytest.approx(float(np.mean((v - data.y) ** 2)), rel=1e-9)
+    text = capsys.readouterr().out
+    assert "hybrid model" in text and "Cramer-Rao" in text and "+-" in text
+
+
+def test_unknown_method_exits_2(record, tmp_path, capsys):
+    out = tmp_path / "x.json"
+    assert main(["identify", "gms", "--data", str(record), "--method", "ipopt", "--json", str(out)]) == 2
+    assert "--method" in capsys.readouterr().err and not out.exists()

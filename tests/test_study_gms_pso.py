@@ -54,3 +54,18 @@ def test_true_parameters_map_back_exactly():
                              np.log10(THESIS_GMS.stribeck.V_S), THESIS_GMS.stribeck.sigma_S],
                             THESIS_GMS.alpha, np.log10(THESIS_GMS.k)])
     np.testing.assert_allclose(to_params(theta, 4).vector(), THESIS_GMS.vector(), rtol=1e-12)
+
+
+def test_identifiability_report(gms_quick):
+    result = json.loads((gms_quick / "result.json").read_text())
+    crb = result["extra"]["identifiability"]
+    assert set(crb["crb_std"]) == set(THESIS_GMS.names())
+    assert 0 <= crb["rank"] <= crb["dimension"] == len(THESIS_GMS.names()) - 1
+    for name, std in crb["crb_std"].items():
+        relative = crb["crb_relative_std"][name]
+        assert (std is None) == (relative is None)
+        if std is not None:
+            assert std == pytest.approx(relative * abs(dict(zip(THESIS_GMS.names(), THESIS_GMS.vector()))[name]))
+    sweep = result["extra"]["identifiability_sweep"]
+    assert len(sweep) == 2 and sweep[0]["stick_fraction"] < sweep[1]["stick_fraction"]  # longer rests, more sticking
+    assert "Identifiability against the input (stick-slip force; CRB std in % per parameter)" in result["comparisons"]

@@ -80,8 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--range", dest="v_range", type=_velocity_range, metavar="VMIN:VMAX",
                        help="stribeck: fit only samples with VMIN <= |v| <= VMAX (m/s; default all)")
     ident.add_argument("--blocks", type=_block_counts, help="gms: block counts to try, e.g. 4, 2,4 or 1-6 (default 1-6)")
-    ident.add_argument("--method", choices=["pso"], default="pso",
-                       help="gms: identification method (pso; the NLP methods are not implemented yet)")
+    ident.add_argument("--method", choices=["pso", "nlp", "pso+nlp"], default="pso",
+                       help="gms: particle swarm (thesis 5.3), multi-start smoothed NLP with exact derivatives, or the "
+                            "swarm polished by the NLP (default pso)")
     ident.add_argument("--mass", type=_positive_float("--mass"), help="gms: the mass in kg (default 1)")
 
     tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
@@ -154,36 +155,70 @@ def _block_counts(text: str) -> tuple[int, ...]:
 
 
 def _identify_gms(args) -> int:
-    """``workbench identify gms``: PSO identification of GMS friction from a ``t,u,v`` record."""
+    """``workbench identify gms``: GMS friction from a ``t,u,v`` record by PSO, NLP or PSO+NLP, with CRBs."""
     import numpy as np
 
-    from identification.gms import chosen_block_count, identify_gms
+    from identification.gms import chosen_block_count, identify_gms, validate_friction_record
+    from identification.gms_fisher import identifiability
+    from identification.gms_nlp import identify_gms_nlp, polish_gms
+    from workbench.errors import require_positive
     from workbench.io import load_csv
 
     if args.json is not None and args.json.is_dir():
         raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
     data = load_csv(args.data, columns=("t", "u", "v"), min_samples=50)
+    validate_friction_record(data)
     blocks = args.blocks or (1, 2, 3, 4, 5, 6)
-    mass = 1.0 if args.mass is None else args.mass
+    mass = 1.0 if args.mass is None else require_positive("--mass", args.mass, "kg")
     rng = np.random.default_rng(args.seed)
-    fits = identify_gms(data, mass, blocks, rng,
-                        progress=lambda b, J: print(f"{b} block(s): best J {J:.4e} (m/s)^2", file=sys.stderr))
+    report = lambda b, J: print(f"{b} block(s): J {J:.4e} (m/s)^2", file=sys.stderr)  # noqa: E731
+    if args.method == "nlp":
+        fits = {}
+        for b in blocks:
+            fits[b] = identify_gms_nlp(data, mass, b, rng)
+            report(b, fits[b].cost)
+    else:
+        fits = identify_gms(data, mass, blocks, rng, progress=report)
+        if args.method == "pso+nlp":
+            fits = {b: polish_gms(data, mass, fit) for b, fit in fits.items()}
     chosen = chosen_block_count(fits)
     fit = fits[chosen]
-    print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; PSO, "
+    noise_std = float(np.sqrt(fit.cost))
+    bounds = identifiability(fit.params, mass, data.u, data.Ts, noise_std) if noise_std > 0 else None
+    print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; method {args.method}, "
           f"block counts {', '.join(map(str, blocks))}")
     for b, f in fits.items():
-        print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2{'  <- chosen (smallest within 5 % of the best)' if b == chosen else ''}")
+        print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2 on the hybrid model"
+              f"{'  <- chosen (smallest within 5 % of the best)' if b == chosen else ''}")
+    validated = getattr(fit, "success", True)
+    if args.method != "pso":
+        print(f"  {fit.message}")
     width = max(map(len, fit.params.names()))
-    for name, value, unit in zip(fit.params.names(), fit.params.vector(), fit.params.units()):
-        print(f"  {name:<{width}} = {value:<12.6g} {unit}")
+    if bounds is not None:
+        print(f"  Cramer-Rao std at the estimate (noise std {noise_std:.3g} m/s from the residual; smoothed model eps "
+              f"{bounds.eps:g}, {bounds.smoothing_gap:.2g} m/s RMS from the hybrid one"
+              f"{'' if bounds.valid else ', ABOVE half the noise: bounds approximate'}; rank {bounds.rank}/{bounds.dimension}):")
+    for i, (name, value, unit) in enumerate(zip(fit.params.names(), fit.params.vector(), fit.params.units())):
+        crb = ""
+        if bounds is not None:
+            std = bounds.std[i]
+            crb = (f" +- {std:.3g} ({100 * bounds.relative_std[i]:.2g} %)" if np.isfinite(std)
+                   else " +- unidentifiable from this record")
+        print(f"  {name:<{width}} = {value:<12.6g} {unit:<4}{crb}")
+    identifiability_json = bounds.to_json() if bounds is not None else None
     payload = {"method": args.method, "mass": mass, "seed": args.seed, "chosen_blocks": chosen,
                "params": dict(zip(fit.params.names(), fit.params.vector().tolist())), "cost": fit.cost,
+               "success": bool(validated), "message": getattr(fit, "message", "thesis particle swarm"),
+               "crb_std": identifiability_json["crb_std"] if bounds is not None else None,
+               "identifiability": identifiability_json,
                "cost_per_block_count": {str(b): f.cost for b, f in fits.items()},
                "fits": {str(b): f.to_json() for b, f in fits.items()}}
     if args.json is not None:
         _write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
+    if not validated and args.method == "nlp":
+        print("the hybrid simulation contradicts the smoothed NLP fit: not a success", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 

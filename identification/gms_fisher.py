@@ -1,0 +1,317 @@
+"""Identifiability of the GMS parameters from one experiment: sensitivities, Fisher information, Cramer-Rao bounds.
+
+For the output-error model ``v_meas = v(theta) + e``, ``e`` white with standard deviation ``sigma``
+(the setting of eq. 5.71), the Fisher information is ``F = S^T S / sigma^2`` with ``S = dv/dtheta``
+(samples x parameters), and any unbiased estimator has ``cov >= F^-1`` (Cramer-Rao). The GMS model
+carries the constraint ``sum alpha_i = 1`` (eq. 5.4), so the bound is the constrained one,
+``U (U^T F U)^-1 U^T`` with ``U`` a basis of the directions that keep ``sum alpha_i`` fixed.
+
+Sensitivities. The hybrid rollout's AD derivative ignores that events (break-away, re-sticking) move
+with the parameters, and its finite differences jump with the integration step, so neither is the
+sensitivity of the physical model. ``S`` is taken from the smoothed model of
+:mod:`identification.gms_nlp` at a sharpness (:data:`FISHER_EPS`) where its velocity stays within a
+fraction of the noise of the hybrid one (reported beside every bound as ``smoothing_gap``), by forward
+AD through the whole record; a test checks it against central differences of the same smoothed model.
+
+Everything is computed in relative coordinates (``d theta_j / theta_j``), so the condition number and
+the rank do not depend on units; the bounds are reported both absolute and relative.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from identification.gms_nlp import smooth_simulate, smooth_velocity
+from workbench.compile import evaluate
+from workbench.errors import InputError, require_positive
+from workbench.plants.friction import GMSParameters, simulate_gms_mass
+
+FISHER_EPS = 0.01
+"""Default sharpness of the smoothed model for :func:`sensitivities`."""
+
+EPS_CANDIDATES = (0.03, 0.01, 0.003, 0.001)
+"""Sharpnesses tried by :func:`identifiability`, largest (smoothest sensitivities) first."""
+
+GAP_FRACTION = 0.5
+""":func:`identifiability` takes the largest candidate whose RMS gap to the hybrid velocity is at most this
+fraction of the noise standard deviation."""
+
+IDENTIFIABLE_EIGENVALUE = 1.0
+"""A direction of the relative Fisher matrix counts as identifiable when its eigenvalue exceeds this: its
+Cramer-Rao bound is then below a 100 % change of the parameters along it."""
+
+UNIDENTIFIABLE_SHARE = 0.05
+"""A parameter whose component along an unidentifiable direction exceeds this gets an infinite bound."""
+
+
+def sensitivities(params: GMSParameters, mass: float, u, Ts: float, eps: float = FISHER_EPS,
+                  substeps: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and its exact sensitivities to the GMS parameters, smoothed model (module notes).
+
+    Parameters
+    ----------
+    params : GMSParameters
+        Where to linearise.
+    mass : float
+        The mass (kg), known (not a parameter of the bound).
+    u : array_like, shape (T,)
+        Force record (N).
+    Ts : float
+        Sampling interval (s).
+    eps : float
+        Sharpness of the smoothed model.
+    substeps : int
+        Integration substeps per sample.
+
+    Returns
+    -------
+    v : ndarray, shape (T,)
+        Velocity of the smoothed model (m/s).
+    S : ndarray, shape (T, 5 + 2N)
+        ``dv/dtheta`` in the order of :meth:`GMSParameters.names`.
+    """
+    if not isinstance(params, GMSParameters):
+        raise InputError(f"params: expected GMSParameters, got {type(params).__name__}")
+    mass = require_positive("mass", mass, "kg")
+    u = np.asarray(u, dtype=float).ravel()
+    fun = smooth_velocity(params.n_blocks, float(Ts), u.size, int(substeps), True)
+    v, S = evaluate(fun, np.concatenate([[mass], params.vector()]), u[None, :], require_positive("eps", eps, ""))
+    S = np.where(np.isfinite(S), S, np.nan)
+    return v.ravel(), S[:, 1:]
+
+
+@dataclass
+class Identifiability:
+    """Fisher information and Cramer-Rao bounds of one experiment at one parameter set.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Parameter names (:meth:`GMSParameters.names`).
+    values : ndarray
+        The parameters where the bound is taken.
+    std : ndarray
+        Cramer-Rao standard deviations (units of the parameters) over the identifiable directions;
+        ``inf`` for a parameter with a share above :data:`UNIDENTIFIABLE_SHARE` in an unidentifiable
+        one.
+    relative_std : ndarray
+        ``std / |value|``.
+    condition : float
+        Condition number of the relative Fisher matrix on the constraint's tangent space (``inf`` if
+        singular).
+    rank : int
+        Its identifiable directions (eigenvalue > :data:`IDENTIFIABLE_EIGENVALUE`), out of ``dimension``.
+    dimension : int
+        Number of free directions (``5 + 2N - 1``: ``sum alpha_i = 1`` removes one).
+    noise_std : float
+        ``sigma`` used (m/s).
+    eps : float
+        Sharpness of the smoothed model used for ``S``.
+    smoothing_gap : float
+        RMS difference between the smoothed and the hybrid velocity at ``values`` (m/s).
+    valid : bool
+        ``smoothing_gap <= GAP_FRACTION * noise_std``: the smoothed model used for ``S`` matches the
+        hybrid one to within the noise, so the bound describes the hybrid model.
+    stick_fraction : float
+        Fraction of samples at which every block sticks (hybrid model).
+    """
+
+    names: tuple
+    values: np.ndarray
+    std: np.ndarray
+    relative_std: np.ndarray
+    condition: float
+    rank: int
+    dimension: int
+    noise_std: float
+    eps: float
+    smoothing_gap: float
+    valid: bool
+    stick_fraction: float
+    eigenvalues: np.ndarray = field(repr=False, default=None)
+
+    def to_json(self) -> dict:
+        """Bounds by parameter name; infinities as None."""
+        finite = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
+        return {"crb_std": {n: finite(s) for n, s in zip(self.names, self.std)},
+                "crb_relative_std": {n: finite(s) for n, s in zip(self.names, self.relative_std)},
+                "condition": finite(self.condition), "rank": self.rank, "dimension": self.dimension,
+                "noise_std": self.noise_std, "eps": self.eps, "smoothing_gap": self.smoothing_gap,
+                "valid": self.valid, "stick_fraction": self.stick_fraction}
+
+
+def cramer_rao(S: np.ndarray, values, noise_std: float, n_blocks: int) -> tuple[np.ndarray, float, int, np.ndarray]:
+    """Constrained Cramer-Rao standard deviations from sensitivities ``S`` (samples x (5 + 2N)).
+
+    Returns
+    -------
+    std : ndarray
+        Absolute bounds (``inf`` along unidentifiable directions).
+    condition : float
+        Condition number of the relative Fisher matrix on the tangent space of ``sum alpha = 1``
+        (``inf`` if singular).
+    rank : int
+        Number of its identifiable directions (eigenvalue above :data:`IDENTIFIABLE_EIGENVALUE`).
+    eigenvalues : ndarray
+        Its eigenvalues, ascending.
+    """
+    values = np.asarray(values, dtype=float)
+    noise_std = require_positive("noise_std", noise_std, "m/s")
+    scaled = S * values[None, :]  # d v / d(relative change)
+    fisher = scaled.T @ scaled / noise_std ** 2
+    constraint = np.zeros(values.size)
+    constraint[5:5 + n_blocks] = values[5:5 + n_blocks]  # d(sum alpha) in relative coordinates
+    _, _, vt = np.linalg.svd(constraint[None, :])
+    basis = vt[1:].T  # orthonormal basis of the tangent space
+    reduced = basis.T @ fisher @ basis
+    eigenvalues, vectors = np.linalg.eigh(reduced)
+    keep = eigenvalues > IDENTIFIABLE_EIGENVALUE
+    rank = int(keep.sum())
+    directions = basis @ vectors  # parameter-space eigenvectors
+    variance = (directions[:, keep] ** 2) @ (1.0 / eigenvalues[keep])
+    unidentifiable = np.any(np.abs(directions[:, ~keep]) > UNIDENTIFIABLE_SHARE, axis=1)
+    relative = np.where(unidentifiable, np.inf, np.sqrt(variance))
+    condition = float(eigenvalues[-1] / eigenvalues[0]) if eigenvalues[0] > 0 else math.inf
+    return relative * np.abs(values), condition, rank, eigenvalues
+
+
+def identifiability(params: GMSParameters, mass: float, u, Ts: float, noise_std: float, eps: float | None = None,
+                    substeps: int = 10) -> Identifiability:
+    """Cramer-Rao bounds of every GMS parameter for the force record ``u`` (module notes).
+
+    Parameters
+    ----------
+    params : GMSParameters
+        Where to evaluate (the truth in a study, the estimate in ``workbench identify gms``).
+    mass, u, Ts, eps, substeps
+        As in :func:`sensitivities`.
+    noise_std : float
+        Velocity noise standard deviation (m/s).
+    eps : float, optional
+        Sharpness of the smoothed model; by default the largest of :data:`EPS_CANDIDATES` whose
+        velocity is within ``GAP_FRACTION * noise_std`` (RMS) of the hybrid one, else the smallest
+        (``valid`` is then False: the bound is that of a model the hybrid one does not match).
+
+    Returns
+    -------
+    Identifiability
+    """
+    noise_std = require_positive("noise_std", noise_std, "m/s")
+    hybrid = simulate_gms_mass(params, mass, u, Ts, substeps)
+    if eps is None:
+        for eps in EPS_CANDIDATES:
+            v_smooth = smooth_simulate(params, mass, u, Ts, eps, substeps)
+            if np.sqrt(np.mean((v_smooth - hybrid.v) ** 2)) <= GAP_FRACTION * noise_std:
+                break
+    v, S = sensitivities(params, mass, u, Ts, eps, substeps)
+    values = params.vector()
+    if not np.all(np.isfinite(S)):
+        raise InputError("sensitivities: the smoothed model's sensitivities are not finite at these parameters")
+    std, condition, rank, eigenvalues = cramer_rao(S, values, noise_std, params.n_blocks)
+    gap = float(np.sqrt(np.mean((v - hybrid.v) ** 2)))
+    return Identifiability(names=params.names(), values=values, std=std, relative_std=std / np.abs(values),
+                           condition=condition, rank=rank, dimension=values.size - 1, noise_std=float(noise_std),
+                           eps=float(eps), smoothing_gap=gap, valid=gap <= GAP_FRACTION * noise_std,
+                           stick_fraction=float(np.mean(~hybrid.slipping.any(axis=0))), eigenvalues=eigenvalues)
+
+
+def stick_slip_force(rng: np.random.Generator, duration: float, Ts: float, amplitude: float, push_time: float,
+                     rest_time: float, rest_force: float = 0.1) -> np.ndarray:
+    """A force that alternates pushes and rests, so the mass breaks away and sticks again (N).
+
+    Each cycle is a push of ``push_time`` s at ``+-amplitude * U(0.7, 1)`` N (random sign), then a rest
+    of ``rest_time`` s at ``U(-rest_force, rest_force)`` N: below the Coulomb level, so the mass
+    decelerates and sticks. ``amplitude`` sets the velocities reached, ``rest_time`` how long the mass
+    sticks.
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise InputError("rng: expected a numpy.random.Generator")
+    for name, value in (("duration", duration), ("Ts", Ts), ("amplitude", amplitude), ("push_time", push_time)):
+        require_positive(name, value, "")
+    if not (math.isfinite(rest_time) and rest_time >= 0):
+        raise InputError(f"rest_time must be a finite number >= 0 s, got {rest_time!r}")
+    n = int(round(duration / Ts))
+    push, rest = max(1, int(round(push_time / Ts))), int(round(rest_time / Ts))
+    cycles = -(-n // (push + rest))
+    signs = rng.choice([-1.0, 1.0], cycles)
+    pushes = signs * amplitude * rng.uniform(0.7, 1.0, cycles)
+    rests = rng.uniform(-rest_force, rest_force, cycles)
+    cycle = np.concatenate([np.repeat(pushes[:, None], push, axis=1), np.repeat(rests[:, None], rest, axis=1)], axis=1)
+    return cycle.ravel()[:n]
+
+
+def input_sweep(params: GMSParameters, mass: float, rng: np.random.Generator, amplitudes, rest_times, duration: float,
+                Ts: float, noise_std: float, push_time: float = 0.05, eps: float | None = None,
+                substeps: int = 10) -> list[dict]:
+    """Cramer-Rao bounds for a grid of force amplitudes and rest times (:func:`stick_slip_force`).
+
+    Returns
+    -------
+    list of dict
+        One row per (amplitude, rest time): the stick fraction, rank, condition and the relative
+        bound of every parameter.
+    """
+    rows = []
+    for amplitude in amplitudes:
+        for rest in rest_times:
+            u = stick_slip_force(rng, duration, Ts, amplitude, push_time, rest)
+            result = identifiability(params, mass, u, Ts, noise_std, eps, substeps)
+            rows.append({"amplitude": float(amplitude), "rest_time": float(rest),
+                         "stick_fraction": result.stick_fraction, "rank": result.rank,
+                         "condition": result.condition, "smoothing_gap": result.smoothing_gap,
+                         "eps": result.eps, "valid": result.valid,
+                         "relative_std": dict(zip(result.names, result.relative_std.tolist()))})
+    return rows
+
+
+def sensitivity_comparison(params: GMSParameters, mass: float, u, Ts: float, eps: float = FISHER_EPS,
+                           relative_steps=(1e-2, 1e-3, 1e-4), substeps: int = 10) -> dict:
+    """How the hybrid rollout's own derivatives compare with its finite differences, and the smoothed ones.
+
+    Three estimates of ``dv/dtheta`` per parameter: the AD derivative of the *hybrid* rollout (CasADi
+    forward AD through :func:`workbench.plants.friction.gms_mass_rollout`'s step, which differentiates
+    the smooth pieces and treats the stick/slip flags as constants), the smoothed model's AD derivative
+    (:func:`sensitivities`), and central differences of the hybrid rollout with each relative step.
+
+    Returns
+    -------
+    dict
+        ``{"names", "relative_steps", "hybrid_ad_vs_fd": {name: [..per step..]},
+        "smoothed_vs_fd": {...}, "fd_vs_fd": {...}}``: relative differences
+        ``||a - FD|| / ||FD||``; ``fd_vs_fd`` compares each step's differences with the next smaller
+        step's, which would be small if the hybrid velocity were differentiable at that scale.
+    """
+    import casadi as ca
+
+    from workbench.plants.friction import gms_mass_rollout, gms_mass_step
+
+    u = np.asarray(u, dtype=float).ravel()
+    n = params.n_blocks
+    p0 = np.concatenate([[mass], params.vector()])
+    x0 = np.zeros(2 + 2 * n)
+    rollout = gms_mass_rollout(n, float(Ts), u.size, int(substeps))
+    velocity = lambda p: evaluate(rollout, x0, u[None, :], p)[1][0]  # noqa: E731
+    step = gms_mass_step(n, float(Ts), int(substeps))
+    p_sym = ca.MX.sym("p", p0.size)
+    _, y = step.mapaccum("hybrid_ad", u.size)(ca.DM(x0), ca.DM(u[None, :]), ca.repmat(p_sym, 1, u.size))
+    hybrid_ad = np.array(ca.Function("hybrid_ad", [p_sym], [ca.jacobian(y[0, :].T, p_sym)])(p0))[:, 1:]
+    _, smoothed = sensitivities(params, mass, u, Ts, eps, substeps)
+    names = params.names()
+    fd = []
+    for rel in relative_steps:
+        columns = []
+        for j in range(1, p0.size):
+            h = rel * abs(p0[j])
+            plus, minus = p0.copy(), p0.copy()
+            plus[j] += h
+            minus[j] -= h
+            columns.append((velocity(plus) - velocity(minus)) / (2 * h))
+        fd.append(np.column_stack(columns))
+    gap = lambda a, b: (np.linalg.norm(a - b, axis=0) / np.maximum(np.linalg.norm(b, axis=0), 1e-300)).tolist()  # noqa: E731
+    per_step = lambda a: {name: [gap(a, f)[j] for f in fd] for j, name in enumerate(names)}  # noqa: E731
+    fd_fd = {name: [gap(fd[k + 1], fd[k])[j] for k in range(len(fd) - 1)] for j, name in enumerate(names)}
+    return {"names": list(names), "relative_steps": [float(r) for r in relative_steps], "eps": float(eps),
+            "hybrid_ad_vs_fd": per_step(hybrid_ad), "smoothed_vs_fd": per_step(smoothed), "fd_vs_fd": fd_fd}

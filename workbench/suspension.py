@@ -1,0 +1,415 @@
+"""Closed-loop quarter-car rollout: car + force law + (damper law + damper | ideal actuator), one CasADi call.
+
+Structure of one sample ``k`` (``t_k = k h``, ``h = 1`` ms), thesis Figs 4.2, 4.3, 4.12, 4.13:
+
+1. the *force law* (LQ, robust LQ, skyhook ...) reads the measurements ``meas`` and returns the desired
+   force ``F_A`` (and its next state);
+2. with a damper: the *damper law* (passive voltage, clipped-optimal, adaptive inverse ...) turns
+   ``F_A`` into a voltage ``v`` from ``xdot`` and the force *measured during the previous sample*; the
+   damper gives the force ``F`` for ``(xdot, v)``. Without a damper (``damper=None``) an ideal active
+   actuator applies ``F = F_A``;
+3. the car (:func:`workbench.plants.quarter_car.quarter_car_step`) advances one RK4 step with ``F`` and
+   the road velocity held.
+
+Measurements (``meas`` keys): ``deflection`` (zs - zu), ``tyre_deflection`` (zu - zr), ``zs_dot``,
+``zu_dot``, ``xdot`` (zs_dot - zu_dot), ``zr_dot`` at ``t_k``, and ``zs_ddot``, the seat acceleration
+*of the previous sample* (an accelerometer read before the force of sample ``k`` exists: using the
+current one would be an algebraic loop through the force law), and ``force_measured``, the force applied
+to the car (damper or ideal actuator) during the previous sample (0 at ``k = 0``), the same value the
+damper law receives. Optional ``noise`` is added to the
+measurements only (the plant sees the true state).
+
+Why a discrete-time rollout: the damper's ``|xdot|``, the voltage saturation and the laws' dead zones
+and projections are not smooth, and the thesis' laws are sampled controllers; the car itself is linear
+and RK4 at 1 ms is accurate to < 1e-8 per step (module notes of the quarter car). The whole 50 s run
+(50000 samples) is one ``mapaccum`` of the one-sample Function, compiled to C with
+:func:`workbench.compile.compiled` (disk cache keyed by the one-sample Function and N).
+
+Step size ``h = 1`` ms (the thesis' sensors run at 1 kHz, section 4.9). The damper force is held over
+the sample, an explicit coupling whose stability needs ``h c / Mu < 2`` for the damper's viscous part
+``c``: at 2.5 V the LuGre damper has ``sigma_1 + sigma_2 + sigma_b v = 6550`` N s/m, so
+``h c / Mu = 0.11``; the damper's own state is stepped exactly (:mod:`workbench.plants.mr_damper`), the
+car's wheel hop has ``h omega = 0.065``. Halving ``h`` on the same (held) road changes the window RMS
+values of the passive, LQ-forward and LQ-inverse schemes by less than 0.4 % (tests check the passive
+case to 1 %), far below the 10-20 % road-to-road spread.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from workbench.compile import compiled, evaluate
+from workbench.errors import InputError, require_positive
+from workbench.iso2631 import rms, weighted_rms
+from workbench.plants.quarter_car import QuarterCarParameters, quarter_car_step, seat_acceleration
+from workbench.road import TABLE_WINDOWS, Road
+
+MEAS_KEYS = ("deflection", "tyre_deflection", "zs_dot", "zu_dot", "xdot", "zs_ddot", "zr_dot", "force_measured")
+"""Keys of the measurement dict handed to a force law."""
+DIVERGENCE_LIMITS = {"deflection": 1.0, "force_applied": 1e6}
+"""A run is reported diverged when a value is not finite or ``|deflection|`` > 1 m or ``|F|`` > 1 MN."""
+OUTPUTS = ("seat_acceleration", "force_desired", "force_applied", "voltage", "xdot")
+
+
+@dataclass(frozen=True)
+class SuspensionRun:
+    """Trajectories of one closed-loop run; every array has one entry per sample ``t_k``.
+
+    Attributes
+    ----------
+    t : ndarray (N,)
+        Sample times (s).
+    states : ndarray (N, 4)
+        Car state ``[zs - zu, zs', zu - zr, zu']`` at ``t_k`` (before the sample's step).
+    seat_acceleration : ndarray (N,)
+        ``zs''`` during sample ``k`` (m/s^2), eq. 4.1 with the applied force.
+    deflection, tyre_deflection, xdot : ndarray (N,)
+        ``zs - zu`` (m), ``zu - zr`` (m), ``zs' - zu'`` (m/s).
+    force_desired, force_applied : ndarray (N,)
+        ``F_A`` of the force law and the force ``F`` acting (``F_MR``, or ``F_A`` for the ideal actuator) (N).
+    voltage : ndarray (N,)
+        Damper voltage after the damper's saturation (V); NaN for the ideal actuator.
+    damper_states, damper_law_states, force_law_states : ndarray (N, n)
+        Internal states at ``t_k`` (n may be 0).
+    road : Road
+        The excitation.
+    h : float
+        Sample time (s).
+    diverged : bool
+        A non-finite value, ``|deflection| > 1`` m or ``|F| > 1`` MN occurred.
+    message : str
+        Empty, or what diverged and when.
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    seat_acceleration: np.ndarray
+    deflection: np.ndarray
+    tyre_deflection: np.ndarray
+    xdot: np.ndarray
+    force_desired: np.ndarray
+    force_applied: np.ndarray
+    voltage: np.ndarray
+    damper_states: np.ndarray
+    damper_law_states: np.ndarray
+    force_law_states: np.ndarray
+    road: Road = field(repr=False)
+    h: float = 1e-3
+    diverged: bool = False
+    message: str = ""
+
+    def window_rms(self, signal: str = "seat_acceleration", windows=TABLE_WINDOWS) -> dict[str, float]:
+        """RMS of ``signal`` (an attribute name, e.g. ``'deflection'``) over each road window."""
+        values = getattr(self, signal, None)
+        if not isinstance(values, np.ndarray) or values.ndim != 1:
+            raise InputError(f"window_rms: {signal!r} is not a recorded signal")
+        return {name: rms(values[self.road.window_slice(name)]) for name in windows}
+
+    def weighted_window_rms(self, windows=TABLE_WINDOWS) -> dict[str, float]:
+        """ISO 2631-1 W_k-weighted RMS seat acceleration per window (record filtered once, from rest)."""
+        return weighted_rms(self.seat_acceleration, self.h, {name: self.road.window_slice(name) for name in windows})
+
+    def summary(self, windows=TABLE_WINDOWS) -> dict:
+        """Window RMS of seat acceleration, suspension deflection and W_k-weighted acceleration."""
+        return {"seat_acceleration": self.window_rms("seat_acceleration", windows),
+                "deflection": self.window_rms("deflection", windows),
+                "weighted_seat_acceleration": self.weighted_window_rms(windows),
+                "diverged": self.diverged, "message": self.message}
+
+
+def _column(value, n: int, who: str):
+    """A CasADi column of ``n`` entries from a law's returned state (SX, list, tuple or array)."""
+    if isinstance(value, (ca.SX, ca.MX, ca.DM)):
+        column = ca.reshape(value, value.numel(), 1)
+    elif isinstance(value, (list, tuple)):
+        column = ca.vertcat(*value) if len(value) else ca.SX(0, 1)
+    else:
+        column = ca.SX(ca.DM(np.asarray(value, dtype=float).reshape(-1, 1))) if np.size(value) else ca.SX(0, 1)
+    if column.numel() != n:
+        raise InputError(f"{who}: step returned a state of {column.numel()} entries, n_states is {n}")
+    return column
+
+
+def _n_states(obj) -> int:
+    return int(getattr(obj, "n_states", 0)) if obj is not None else 0
+
+
+def one_sample_function(car: QuarterCarParameters, force_law, damper_law=None, damper=None, h: float = 1e-3,
+                        noise_keys: tuple[str, ...] = ()) -> ca.Function:
+    """The closed loop over one sample as a CasADi Function ``(S, U) -> (S_next, Y)``.
+
+    Parameters
+    ----------
+    car : QuarterCarParameters
+    force_law : object
+        ``n_states``, ``step(state, meas, h) -> (state_next, force_desired)``.
+    damper_law : object, optional
+        ``n_states``, ``step(state, force_desired, xdot, force_measured, h) -> (state_next, voltage)``.
+    damper : object, optional
+        ``n_states``, ``step(state, xdot, voltage, h) -> (state_next, force)``; None: ideal actuator.
+    h : float
+        Sample time (s).
+    noise_keys : tuple of str
+        Measurements that get an additive noise input.
+
+    Returns
+    -------
+    casadi.Function
+        ``S = [car (4), damper, damper law, force law, zs''_prev, F_prev]``, ``U = [zr', noise...]``;
+        ``Y = [zs'', F_A, F, v, xdot]``.
+    """
+    if damper is not None and damper_law is None:
+        raise InputError("simulate_suspension: a damper needs a damper_law (e.g. PassiveVoltage) to set its voltage")
+    if damper is None and damper_law is not None:
+        raise InputError("simulate_suspension: a damper_law without a damper: pass the damper it drives")
+    nd, nl, nf = _n_states(damper), _n_states(damper_law), _n_states(force_law)
+    n_s = 4 + nd + nl + nf + 2
+    S = ca.SX.sym("S", n_s)
+    U = ca.SX.sym("U", 1 + len(noise_keys))
+    x = S[0:4]
+    d_state = S[4:4 + nd]
+    l_state = S[4 + nd:4 + nd + nl]
+    f_state = S[4 + nd + nl:4 + nd + nl + nf]
+    acc_prev, force_prev = S[n_s - 2], S[n_s - 1]
+    zr_dot = U[0]
+    xdot = x[1] - x[3]
+    meas = {"deflection": x[0], "tyre_deflection": x[2], "zs_dot": x[1], "zu_dot": x[3], "xdot": xdot,
+            "zs_ddot": acc_prev, "zr_dot": zr_dot, "force_measured": force_prev}
+    for i, key in enumerate(noise_keys):
+        meas[key] = meas[key] + U[1 + i]
+    f_next, force_desired = force_law.step(f_state, dict(meas), h)
+    f_next = _column(f_next, nf, "force_law")
+    if damper is None:
+        force, voltage = force_desired, ca.SX(np.nan)
+        d_next, l_next = ca.SX(0, 1), ca.SX(0, 1)
+    else:
+        l_next, voltage = damper_law.step(l_state, force_desired, meas["xdot"], force_prev, h)
+        l_next = _column(l_next, nl, "damper_law")
+        v_max = getattr(damper, "v_max", None)
+        voltage = ca.fmax(voltage, 0.0) if v_max is None else ca.fmin(ca.fmax(voltage, 0.0), v_max)
+        d_next, force = damper.step(d_state, xdot, voltage, h)
+        d_next = _column(d_next, nd, "damper")
+    acc = seat_acceleration(x, force, car)
+    x_next = quarter_car_step(x, force, zr_dot, car, h)
+    S_next = ca.vertcat(x_next, d_next, l_next, f_next, acc, force)
+    Y = ca.vertcat(acc, force_desired, force, voltage, xdot)
+    return ca.Function("suspension_step", [S, U], [S_next, Y], ["S", "U"], ["S_next", "Y"])
+
+
+@lru_cache(maxsize=32)
+def _rollout(step_serialized: str, n: int) -> ca.Function:
+    step = ca.Function.deserialize(step_serialized)
+    rollout = step.mapaccum("suspension_rollout", n)
+    return compiled(rollout, key=f"{step_serialized}|n={n}")
+
+
+def rollout_function(step: ca.Function, n: int) -> ca.Function:
+    """The compiled ``mapaccum`` of ``step`` over ``n`` samples: ``(S0, U (nU x n)) -> (S (nS x n), Y (nY x n))``.
+
+    ``S[:, k]`` is the state *after* sample ``k``; kept per process and on disk by the step's serialisation.
+    """
+    return _rollout(step.serialize(), int(n))
+
+
+def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper_law=None, damper=None,
+                        h: float = 1e-3, noise=None) -> SuspensionRun:
+    """One closed-loop run of the quarter car over ``road`` (module notes), in one compiled call.
+
+    Parameters
+    ----------
+    car : QuarterCarParameters
+        True car (the plant).
+    road : Road
+        Excitation; its step must equal ``h``.
+    force_law : object
+        Upper loop: ``n_states``, ``initial_state()``, ``step(state, meas, h) -> (state_next, F_A)``.
+    damper_law : object, optional
+        Lower loop: ``n_states``, ``initial_state()``,
+        ``step(state, force_desired, xdot, force_measured, h) -> (state_next, voltage)``;
+        ``force_measured`` is the damper force of the previous sample (0 at ``t = 0``).
+    damper : object, optional
+        ``n_states``, ``initial_state()``, ``step(state, xdot, voltage, h) -> (state_next, force)``.
+        None: ideal active actuator (``F = F_A``).
+    h : float
+        Sample time (s), 1 ms in the studies.
+    noise : dict of str to array (N,), optional
+        Additive measurement noise per ``meas`` key (see :data:`MEAS_KEYS`).
+
+    Returns
+    -------
+    SuspensionRun
+
+    Raises
+    ------
+    InputError
+        A road sampled at another step, a damper without damper law (or the reverse), noise of the
+        wrong length or for an unknown measurement.
+    """
+    if not isinstance(car, QuarterCarParameters):
+        raise InputError(f"simulate_suspension: car must be QuarterCarParameters, got {type(car).__name__}")
+    if not isinstance(road, Road):
+        raise InputError(f"simulate_suspension: road must be a workbench.road.Road, got {type(road).__name__}")
+    h = require_positive("h", h, "s")
+    if abs(road.h - h) > 1e-9 * h:
+        raise InputError(f"simulate_suspension: the road is sampled at {road.h:.6g} s but h = {h:.6g} s")
+    n = road.n_samples
+    noise = dict(noise or {})
+    for key, values in noise.items():
+        if key not in MEAS_KEYS:
+            raise InputError(f"noise: unknown measurement {key!r} (expected one of {', '.join(MEAS_KEYS)})")
+        values = np.asarray(values, dtype=float)
+        if values.shape != (n,) or not np.all(np.isfinite(values)):
+            raise InputError(f"noise[{key!r}]: expected {n} finite samples, got shape {values.shape}")
+        noise[key] = values
+    keys = tuple(sorted(noise))
+    step = one_sample_function(car, force_law, damper_law, damper, h, keys)
+    nd, nl, nf = _n_states(damper), _n_states(damper_law), _n_states(force_law)
+    s0 = np.concatenate([np.zeros(4),
+                         _initial(damper, nd), _initial(damper_law, nl), _initial(force_law, nf), [0.0, 0.0]])
+    U = np.vstack([road.zr_dot] + [noise[k] for k in keys])
+    S, Y = evaluate(rollout_function(step, n), s0, U)
+    states_all = np.hstack([s0[:, None], S[:, :-1]]).T  # state at t_k, before sample k
+    Y = Y.T
+    # views into two private arrays: no copies of the 50000-sample records
+    run_values = dict(
+        t=road.t, states=states_all[:, :4], seat_acceleration=Y[:, 0],
+        deflection=states_all[:, 0], tyre_deflection=states_all[:, 2], xdot=Y[:, 4],
+        force_desired=Y[:, 1], force_applied=Y[:, 2],
+        voltage=(Y[:, 3] if damper is not None else np.full(n, np.nan)),
+        damper_states=states_all[:, 4:4 + nd], damper_law_states=states_all[:, 4 + nd:4 + nd + nl],
+        force_law_states=states_all[:, 4 + nd + nl:4 + nd + nl + nf])
+    diverged, message = _divergence(run_values, h)
+    return SuspensionRun(**run_values, road=road, h=h, diverged=diverged, message=message)
+
+
+def _initial(obj, n: int) -> np.ndarray:
+    if n == 0:
+        return np.zeros(0)
+    state = np.asarray(obj.initial_state(), dtype=float).reshape(-1)
+    if state.size != n:
+        raise InputError(f"{type(obj).__name__}.initial_state() has {state.size} entries, n_states is {n}")
+    return state
+
+
+def _divergence(values: dict, h: float) -> tuple[bool, str]:
+    finite = np.isfinite(np.column_stack([values["states"], values["seat_acceleration"], values["force_desired"],
+                                          values["force_applied"], values["damper_states"],
+                                          values["damper_law_states"], values["force_law_states"]])).all(axis=1)
+    bad = (~finite | (np.abs(values["deflection"]) > DIVERGENCE_LIMITS["deflection"])
+           | (np.abs(values["force_applied"]) > DIVERGENCE_LIMITS["force_applied"]))
+    if not bad.any():
+        return False, ""
+    k = int(np.argmax(bad))
+    if not finite[k]:
+        what = "a state, force or acceleration is not finite"
+    elif abs(values["deflection"][k]) > DIVERGENCE_LIMITS["deflection"]:
+        what = f"|deflection| exceeds {DIVERGENCE_LIMITS['deflection']:g} m"
+    else:
+        what = f"|force| exceeds {DIVERGENCE_LIMITS['force_applied']:g} N"
+    return True, f"{what} at t = {k * h:.3f} s: the run diverged"
+
+
+@dataclass(frozen=True)
+class ConstantForce:
+    """Force law giving a constant desired force (N) (with ``PassiveVoltage`` it is irrelevant); no state."""
+
+    force: float = 0.0
+    n_states: int = 0
+
+    def initial_state(self) -> np.ndarray:
+        """No state."""
+        return np.zeros(0)
+
+    def step(self, state, meas, h):
+        """``(state, force)``."""
+        return state, self.force + 0 * meas["xdot"]
+
+
+@dataclass(frozen=True)
+class LinearDamperLaw:
+    """Force law of a linear passive damper ``F_A = c xdot`` (N s/m), e.g. for tests and the ideal actuator."""
+
+    c: float = 0.0
+    n_states: int = 0
+
+    def initial_state(self) -> np.ndarray:
+        """No state."""
+        return np.zeros(0)
+
+    def step(self, state, meas, h):
+        """``(state, c xdot)``."""
+        return state, self.c * meas["xdot"]
+
+
+CONTROLLERS = ("passive-low", "passive-high", "lq", "lq-forward", "lq-inverse", "clipped", "skyhook",
+               "skyhook-forward", "skyhook-inverse")
+"""Schemes of Tables 4.1 and 4.2 (and clipped-optimal, 2.48) by their command-line names."""
+
+
+@dataclass(frozen=True)
+class Scheme:
+    """What :func:`simulate_suspension` needs for one controller: the three loops (``damper`` None: active)."""
+
+    name: str
+    force_law: object
+    damper_law: object = None
+    damper: object = None
+
+
+def make_scheme(controller: str, design_car: QuarterCarParameters | None = None, damper=None,
+                lq_settings=None) -> Scheme:
+    """The loops of a named scheme (:data:`CONTROLLERS`), as the studies and ``workbench simulate suspension`` run them.
+
+    Parameters
+    ----------
+    controller : str
+        ``passive-low`` (0 V), ``passive-high`` (``V_max``), ``lq`` (robust LQ, ideal actuator), ``lq-forward``,
+        ``lq-inverse`` (robust LQ + adaptive inverse by forward / inverse modelling), ``clipped`` (robust LQ +
+        clipped-optimal 2.48), ``skyhook`` (active adaptive skyhook 2.22-2.28, ideal actuator),
+        ``skyhook-forward``, ``skyhook-inverse`` (semi-active adaptive skyhook 4.55-4.65 + adaptive inverse).
+    design_car : QuarterCarParameters, optional
+        The car the LQ gain is designed for (section 4.4 assumes it known); default the thesis car.
+    damper : object, optional
+        The MR damper of the semi-active schemes; default the thesis' LuGre-type damper.
+    lq_settings : RobustLQSettings, optional
+        Default :data:`workbench.controllers.lq.THESIS_LQ`.
+    """
+    from workbench.controllers.lq import THESIS_LQ, LQForceLaw, robust_lq_gain
+    from workbench.controllers.mr_inverse import ClippedOptimal, ForwardModelInverse, InverseModelInverse, PassiveVoltage
+    from workbench.plants.mr_damper import LuGreDamper
+    from workbench.plants.quarter_car import THESIS_CAR
+
+    if controller not in CONTROLLERS:
+        raise InputError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    design_car = THESIS_CAR if design_car is None else design_car
+    damper = LuGreDamper() if damper is None else damper
+    v_max = float(getattr(damper, "v_max", 2.5))
+    if controller == "passive-low":
+        return Scheme(controller, ConstantForce(), PassiveVoltage(0.0), damper)
+    if controller == "passive-high":
+        return Scheme(controller, ConstantForce(), PassiveVoltage(v_max), damper)
+    if controller.startswith("skyhook"):
+        try:
+            from workbench.controllers.skyhook import AdaptiveSkyhook, SkyhookActive
+        except ImportError as error:
+            raise InputError(f"controller {controller!r} needs workbench.controllers.skyhook ({error})") from None
+        if controller == "skyhook":
+            return Scheme(controller, SkyhookActive())
+        law = AdaptiveSkyhook()
+    else:
+        law = LQForceLaw.from_design(robust_lq_gain(design_car, THESIS_LQ if lq_settings is None else lq_settings))
+        if controller == "lq":
+            return Scheme(controller, law)
+        if controller == "clipped":
+            return Scheme(controller, law, ClippedOptimal(v_max), damper)
+    if controller.endswith("forward"):
+        from workbench.controllers.mr_inverse import ForwardModelSettings
+
+        return Scheme(controller, law, ForwardModelInverse(ForwardModelSettings(v_max=v_max)), damper)
+    from workbench.controllers.mr_inverse import InverseModelSettings
+
+    return Scheme(controller, law, InverseModelInverse(InverseModelSettings(v_max=v_max)), damper)
