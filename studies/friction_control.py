@@ -614,10 +614,11 @@ def run(context: StudyContext) -> dict:
             falling.append(label)
     findings.append(f"Without its nearly constant Delta term, V(t) falls over the adaptation run in {len(falling)} of "
                     f"{len(robust_extra)} robustness cases ({', '.join(falling) or 'none'}): the estimates move "
-                    f"towards theta* in V's metric even where the plant is not a 4-block GMS (figure robustness_lyapunov).")
-    findings.append("Robustness: " + "; ".join(f"{label}: adaptive {row[0]:.3g} vs PD {row[1]:.3g} m/s, {row[7]}"
-                                               if row[0] is not None else f"{label}: {row[7]}"
-                                               for label, row in robust_rows.items()) + ".")
+                    f"towards theta* in V's metric even where the plant is not a 4-block GMS (figure "
+                    f"robustness_lyapunov).")
+    findings.append("Robustness: " + "; ".join(
+        f"{label}: adaptive {row[0]:.3g} vs PD {row[1]:.3g} m/s, {row[7]}" if row[0] is not None
+        else f"{label}: {row[7]}" for label, row in robust_rows.items()) + ".")
     if not vel_pe.diverged:
         delta = np.abs(vel_pe.F_f - vel_pe.F_ref)
         at = int(np.argmax(delta))

@@ -4,6 +4,8 @@ Every user-facing check raises :class:`InputError` (a :class:`ValueError`) with 
 that names the offending field and says what is wrong; the CLI turns it into exit code 2.
 """
 
+import math
+
 
 class InputError(ValueError):
     """Bad user input: a parameter, a setting, a CSV file or a command-line argument."""
@@ -18,4 +20,16 @@ def require_positive(name: str, value: float, unit: str = "") -> float:
     if not number > 0 or number == float("inf"):
         suffix = f" {unit}" if unit else ""
         raise InputError(f"{name} must be a finite positive number{suffix}, got {value!r}")
+    return number
+
+
+def require_nonnegative(name: str, value: float, unit: str = "") -> float:
+    """Return ``float(value)`` or raise :class:`InputError` if it is not finite and >= 0."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number, got {value!r}") from None
+    if not (number >= 0 and math.isfinite(number)):
+        suffix = f" {unit}" if unit else ""
+        raise InputError(f"{name} must be a finite number >= 0{suffix}, got {value!r}")
     return number

@@ -71,7 +71,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from workbench.errors import InputError, require_positive
+from workbench.errors import InputError, require_nonnegative, require_positive
 from workbench.plants.mr_damper import (
     THESIS_DAMPER,
     LuGreDamperParameters,
@@ -85,16 +85,6 @@ from workbench.plants.mr_damper import (
 
 NEWTON_ITERATIONS = 12
 THETA_M_NAMES = ("sigma_a", "sigma_0", "sigma_1_a_0", "sigma_1_plus_sigma_2", "sigma_b")
-
-
-def _nonneg(name, value):
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
-    if not (number >= 0 and math.isfinite(number)):
-        raise InputError(f"{name} must be a finite number >= 0, got {value!r}")
-    return number
 
 
 def _vector(name, values, size):
@@ -211,7 +201,7 @@ class ForwardModelSettings:
             raise InputError(f"scale: every entry must be > 0, got {list(scale)}")
         object.__setattr__(self, "scale", scale)
         for name in ("gamma", "sigma_m", "observer_gain", "gamma_a0"):
-            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+            object.__setattr__(self, name, require_nonnegative(name, getattr(self, name)))
         object.__setattr__(self, "gain_shape", _gain_shape(self.gain_shape, 5))
         for name in ("c_1", "delta", "v_max"):
             object.__setattr__(self, name, require_positive(name, getattr(self, name)))
@@ -461,7 +451,7 @@ class InverseModelSettings:
         object.__setattr__(self, "z_scale", 1.0 / self.a_0 if self.z_scale is None
                            else require_positive("z_scale", self.z_scale, "m"))
         for name in ("gamma", "sigma_c", "gamma_delta", "sigma_delta", "delta0"):
-            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
+            object.__setattr__(self, name, require_nonnegative(name, getattr(self, name)))
         eta = require_positive("eta_c", self.eta_c)
         if eta <= 1:
             raise InputError(f"eta_c must be > 1 (eq. 4.94), got {self.eta_c!r}")
@@ -634,7 +624,7 @@ class PassiveVoltage:
     state_names: ClassVar[tuple] = ()
 
     def __init__(self, voltage: float):
-        self.voltage = _nonneg("voltage", voltage)
+        self.voltage = require_nonnegative("voltage", voltage)
 
     def __repr__(self):
         return f"PassiveVoltage({self.voltage!r})"

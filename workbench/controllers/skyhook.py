@@ -49,22 +49,11 @@ import casadi as ca
 import numpy as np
 
 from workbench.compile import compiled
-from workbench.errors import InputError, require_positive
+from workbench.errors import InputError, require_nonnegative, require_positive
 
 SYMBOLIC = (ca.SX, ca.MX)
 MEAS_KEYS = ("deflection", "xdot", "zs_dot")
 """Keys of the measurement dict both laws read (``AdaptiveSkyhook`` also reads ``'force_measured'``)."""
-
-
-def _require_nonnegative(name: str, value, unit: str = "") -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
-    if not (number >= 0 and math.isfinite(number)):
-        suffix = f" {unit}" if unit else ""
-        raise InputError(f"{name} must be a finite number >= 0{suffix}, got {value!r}")
-    return number
 
 
 def _require_vector(name: str, value, n: int, unit: str) -> tuple[float, ...]:
@@ -148,7 +137,7 @@ class ReferenceDynamics:
     def __post_init__(self):
         object.__setattr__(self, "omega", require_positive("ReferenceDynamics.omega", self.omega, "rad/s"))
         object.__setattr__(self, "zeta", require_positive("ReferenceDynamics.zeta", self.zeta, ""))
-        object.__setattr__(self, "beta", _require_nonnegative("ReferenceDynamics.beta", self.beta, "1/s"))
+        object.__setattr__(self, "beta", require_nonnegative("ReferenceDynamics.beta", self.beta, "1/s"))
 
     def filter_step(self, q, deflection, h: float):
         """Forward-Euler step of ``q' = -2 zeta omega q + omega^2 x`` (the filter of eq. 2.23 = 4.56)."""
@@ -208,7 +197,7 @@ class SkyhookActiveSettings:
             raise InputError(f"SkyhookActiveSettings.reference: expected ReferenceDynamics, got {type(self.reference).__name__}")
         object.__setattr__(self, "kappa", require_positive("SkyhookActiveSettings.kappa", self.kappa, "N s/m"))
         object.__setattr__(self, "gamma", _require_vector("SkyhookActiveSettings.gamma", self.gamma, 3, "adaptation gain"))
-        object.__setattr__(self, "sigma", _require_nonnegative("SkyhookActiveSettings.sigma", self.sigma, "1/s"))
+        object.__setattr__(self, "sigma", require_nonnegative("SkyhookActiveSettings.sigma", self.sigma, "1/s"))
         try:
             initial = tuple(self.initial)
         except TypeError:
@@ -217,8 +206,8 @@ class SkyhookActiveSettings:
             raise InputError(f"SkyhookActiveSettings.initial: expected 3 entries (Ms, Cs, Ks), got {len(initial)}")
         object.__setattr__(self, "initial", (
             require_positive("SkyhookActiveSettings.initial Ms", initial[0], "kg"),
-            _require_nonnegative("SkyhookActiveSettings.initial Cs", initial[1], "N s/m"),
-            _require_nonnegative("SkyhookActiveSettings.initial Ks", initial[2], "N/m"),
+            require_nonnegative("SkyhookActiveSettings.initial Cs", initial[1], "N s/m"),
+            require_nonnegative("SkyhookActiveSettings.initial Ks", initial[2], "N/m"),
         ))
 
 
@@ -277,8 +266,8 @@ class AdaptiveSkyhookSettings:
         object.__setattr__(self, "kappa", require_positive(f"{name}.kappa", self.kappa, "1/s"))
         object.__setattr__(self, "gamma_1", _require_vector(f"{name}.gamma_1", self.gamma_1, 2, "adaptation gain"))
         object.__setattr__(self, "gamma_2", require_positive(f"{name}.gamma_2", self.gamma_2, "adaptation gain"))
-        object.__setattr__(self, "sigma_1", _require_nonnegative(f"{name}.sigma_1", self.sigma_1, "1/s"))
-        object.__setattr__(self, "sigma_2", _require_nonnegative(f"{name}.sigma_2", self.sigma_2, "1/s"))
+        object.__setattr__(self, "sigma_1", require_nonnegative(f"{name}.sigma_1", self.sigma_1, "1/s"))
+        object.__setattr__(self, "sigma_2", require_nonnegative(f"{name}.sigma_2", self.sigma_2, "1/s"))
         try:
             initial = tuple(self.initial)
         except TypeError:
@@ -286,8 +275,8 @@ class AdaptiveSkyhookSettings:
         if len(initial) != 3:
             raise InputError(f"{name}.initial: expected 3 entries (Ms, Cs, Ks), got {len(initial)}")
         initial = (require_positive(f"{name}.initial Ms", initial[0], "kg"),
-                   _require_nonnegative(f"{name}.initial Cs", initial[1], "N s/m"),
-                   _require_nonnegative(f"{name}.initial Ks", initial[2], "N/m"))
+                   require_nonnegative(f"{name}.initial Cs", initial[1], "N s/m"),
+                   require_nonnegative(f"{name}.initial Ks", initial[2], "N/m"))
         object.__setattr__(self, "initial", initial)
         low = require_positive(f"{name}.theta_2_min", self.theta_2_min, "1/kg")
         high = require_positive(f"{name}.theta_2_max", self.theta_2_max, "1/kg")

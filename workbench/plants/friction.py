@@ -67,7 +67,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.compile import compiled, evaluate
-from workbench.errors import InputError, require_positive
+from workbench.errors import InputError, require_nonnegative, require_positive
 from workbench.plants.base import StateSpaceModel
 from workbench.plants.stribeck import THESIS_STRIBECK, TINY_SPEED, StribeckParameters, stribeck
 from workbench.simulation import SimulationResult, discrete_rollout, simulate
@@ -76,16 +76,6 @@ MAX_BLOCKS = 10
 ALPHA_SUM_TOLERANCE = 1e-6
 STRIBECK_NAMES = ("F_S", "F_C", "V_S", "sigma_S")
 STRIBECK_UNITS = ("N", "N", "m/s", "-")
-
-
-def _require_nonnegative(name: str, value, unit: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
-    if not (math.isfinite(number) and number >= 0):
-        raise InputError(f"{name} must be a finite number >= 0 {unit}, got {value!r}")
-    return number
 
 
 def _require_count(name: str, value, low: int = 1) -> int:
@@ -250,8 +240,8 @@ class LuGreParameters:
 
     def __post_init__(self):
         object.__setattr__(self, "sigma_0", require_positive("sigma_0", self.sigma_0, "N/m"))
-        object.__setattr__(self, "sigma_1", _require_nonnegative("sigma_1", self.sigma_1, "N s/m"))
-        object.__setattr__(self, "sigma_V", _require_nonnegative("sigma_V", self.sigma_V, "N s/m"))
+        object.__setattr__(self, "sigma_1", require_nonnegative("sigma_1", self.sigma_1, "N s/m"))
+        object.__setattr__(self, "sigma_V", require_nonnegative("sigma_V", self.sigma_V, "N s/m"))
         object.__setattr__(self, "stribeck", _require_stribeck("LuGre", self.stribeck))
 
     @staticmethod

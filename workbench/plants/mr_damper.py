@@ -53,20 +53,9 @@ import casadi as ca
 import numpy as np
 
 from workbench.compile import compiled, evaluate
-from workbench.errors import InputError, require_positive
+from workbench.errors import InputError, require_nonnegative, require_positive
 
 SYMBOLIC = (ca.SX, ca.MX)
-
-
-def _require_nonnegative(name: str, value, unit: str = "") -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
-    if not (number >= 0 and math.isfinite(number)):
-        suffix = f" {unit}" if unit else ""
-        raise InputError(f"{name} must be a finite number >= 0{suffix}, got {value!r}")
-    return number
 
 
 def _numeric(value):
@@ -430,7 +419,7 @@ class BinghamDamper(_Damper):
 
     def __post_init__(self):
         for name in ("F_Ca", "F_Cb", "c_0a", "c_0b"):
-            object.__setattr__(self, name, _require_nonnegative(name, getattr(self, name)))
+            object.__setattr__(self, name, require_nonnegative(name, getattr(self, name)))
         try:
             F_0 = float(self.F_0)
         except (TypeError, ValueError):
@@ -500,10 +489,10 @@ class BoucWenParameters:
 
     def __post_init__(self):
         for name in ("c_0a", "c_0b", "c_1b", "k_0", "k_1", "alpha_a", "alpha_b", "gamma", "beta"):
-            object.__setattr__(self, name, _require_nonnegative(name, getattr(self, name)))
+            object.__setattr__(self, name, require_nonnegative(name, getattr(self, name)))
         for name in ("c_1a", "A", "eta", "v_max"):
             object.__setattr__(self, name, require_positive(name, getattr(self, name)))
-        n = _require_nonnegative("n", self.n)
+        n = require_nonnegative("n", self.n)
         if n < 1:
             raise InputError(f"n must be >= 1, got {self.n!r}")
         object.__setattr__(self, "n", n)
