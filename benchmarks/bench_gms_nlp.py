@@ -18,7 +18,18 @@ Cases:
 Prints the median wall time of each case and the ratio (c) / (b). No target is set by the issue; the
 claim made in the README is only this measured ratio.
 
-Run: ``python benchmarks/bench_gms_nlp.py [--quick] [--repeats N] [--seed S] [--blas-threads N]``.
+With ``--solvers``: the NLP's two solvers, box-projected Levenberg-Marquardt (``solver="lm"``, the
+baseline) and CasADi's IPOPT with the exact gradient and the Gauss-Newton Hessian (``solver="ipopt"``),
+on the ``pso-vs-nlp`` study's record and settings (its ``--seed 0`` record: 2 s, four blocks, the same
+500 screened starts per seed, ``identify_gms_nlp`` with the study's :class:`NLPSettings`), in the same
+run, seeds ``0..--seeds-1`` of the study's NLP streams. Two IPOPT budgets: the same nominal budget
+(25 IPOPT iterations per stage, ``max_nfev = 25``) and about the same number of sensitivity rollouts
+as LM (10 iterations). Prints per seed the final *hybrid* J / noise floor, each start's J / floor, the
+rollouts without and with sensitivities, the wall time, and the medians and the wall-time ratios to LM.
+``--quick`` runs one seed.
+
+Run: ``python benchmarks/bench_gms_nlp.py [--quick] [--repeats N] [--seed S] [--blas-threads N]
+[--solvers [--seeds K]]``.
 """
 
 from __future__ import annotations
@@ -31,7 +42,12 @@ from _common import machine_line, make_parser, measure, parse_args
 def main(argv=None) -> int:
     parser = make_parser(__doc__, "1000 samples, fewer repeats", "timed calls per case (default 10, quick 3)",
                          "seed of the force record")
+    parser.add_argument("--solvers", action="store_true", help="compare the LM and IPOPT solvers on the pso-vs-nlp "
+                        "record instead")
+    parser.add_argument("--seeds", type=int, default=3, help="--solvers: seeds per solver (default 3, quick 1)")
     args = parse_args(parser, argv)
+    if args.solvers:
+        return solvers(args)
     import numpy as np
 
     from identification.gms_fisher import stick_slip_force
@@ -72,6 +88,55 @@ def main(argv=None) -> int:
           f"{error.max():.1e})")
     print(f"(d) hybrid rollout (information)          {1e3 * d.median:8.2f} ms")
     print(f"ratio (c) / (b): {c.median / b.median:.2f}x")
+    return 0
+
+
+def solvers(args) -> int:
+    """LM against IPOPT on the ``pso-vs-nlp`` record, same starts, same run (module notes)."""
+    import time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from identification.gms_fisher import stick_slip_force
+    from identification.gms_nlp import NLPSettings, identify_gms_nlp
+    from studies._common import StudyContext
+    from studies.pso_vs_nlp import PSOvsNLPSettings
+    from workbench.experiment import ExperimentData
+    from workbench.plants.friction import THESIS_GMS, simulate_gms_mass
+
+    study = PSOvsNLPSettings()
+    context = StudyContext(name="pso-vs-nlp", folder=None, seed=0, quick=False, recording=None)  # the study's streams
+    u = stick_slip_force(context.rng(0), study.duration, study.Ts, study.amplitude, study.push_time, study.rest_time)
+    truth = simulate_gms_mass(THESIS_GMS, study.mass, u, study.Ts, study.substeps)
+    v = truth.v + study.noise_std * context.rng(1).standard_normal(u.size)
+    data = ExperimentData(truth.t, u, v, study.Ts)
+    floor = float(np.mean((v - truth.v) ** 2))
+    variants = {"LM, 25 evaluations per stage (study)": replace(study.nlp, solver="lm"),
+                "IPOPT, 25 iterations per stage": replace(study.nlp, solver="ipopt"),
+                "IPOPT, 10 iterations per stage": replace(study.nlp, solver="ipopt", max_nfev=10)}
+    for settings in (NLPSettings(starts=1, screening=1, max_nfev=2, schedule=(0.1,), solver=s) for s in ("lm", "ipopt")):
+        identify_gms_nlp(data, study.mass, study.blocks, np.random.default_rng(0), settings, study.substeps)  # warm-up
+    print(machine_line())
+    print(f"pso-vs-nlp record: {data.n_samples} samples, {study.blocks} blocks, noise floor {floor:.3e} (m/s)^2; "
+          "J on the hybrid model; rollouts = plain + with sensitivities (+ 500 hybrid screening rollouts each)")
+    rows = {name: [] for name in variants}
+    for seed in range(1 if args.quick else args.seeds):
+        for name, settings in variants.items():
+            started = time.perf_counter()
+            fit = identify_gms_nlp(data, study.mass, study.blocks, context.rng(3, seed), settings, study.substeps)
+            wall = time.perf_counter() - started
+            rows[name].append((fit.cost / floor, fit.nfev, fit.njev, wall))
+            starts = ", ".join(f"{s.hybrid_cost / floor:.3g}" for s in fit.starts)
+            print(f"seed {seed}  {name:<38s} J/floor {fit.cost / floor:8.3f}  (starts {starts})  rollouts {fit.nfev:5d} + "
+                  f"{fit.njev:4d}  {wall:6.1f} s", flush=True)
+    base = float(np.median([r[3] for r in rows[next(iter(variants))]]))
+    print("medians over seeds:")
+    for name, values in rows.items():
+        ratio, nfev, njev, wall = (float(np.median(c)) for c in zip(*values))
+        success = sum(r[0] <= 1.5 for r in values)
+        print(f"  {name:<38s} J/floor {ratio:7.3f} (best {min(r[0] for r in values):.3f}, J <= 1.5 floor on {success}/"
+              f"{len(values)})  rollouts {nfev:.0f} + {njev:.0f}  wall {wall:.1f} s  ({wall / base:.2f}x LM)")
     return 0
 
 

@@ -43,10 +43,15 @@ cube, so the PSO, the NLP and PSO+NLP share one parameterisation and one box. Th
 sum of squares, so the NLP is solved as a bounded nonlinear least-squares problem by a box-projected
 Levenberg-Marquardt method fed with the exact residual Jacobian: the velocity sensitivities of the whole
 record from one CasADi call (forward AD through ``mapaccum``). (scipy's ``least_squares`` ``trf`` spent
-most of its time in SVDs of the tall Jacobian; IPOPT would need the Hessian of the Lagrangian, i.e.
-second-order AD through the whole record, or a quasi-Newton approximation that ignores the
-least-squares structure that Gauss-Newton exploits.) The scale of ``w`` does not change the model (a
+most of its time in SVDs of the tall Jacobian.) The scale of ``w`` does not change the model (a
 null direction of the Jacobian); one extra residual holds ``sum w`` at its starting value.
+
+With ``NLPSettings(solver="ipopt")`` the same cost and box go to CasADi's IPOPT (``nlpsol``), the box
+as variable bounds. IPOPT is given the exact gradient ``2 J^T r`` and, as the Hessian of the Lagrangian
+(there are no constraints), the Gauss-Newton matrix ``2 lambda_f J^T J``, both from the same exact
+residual Jacobian; no second-order AD through the record and no quasi-Newton approximation. The
+rollouts stay compiled CasADi calls; small Python callbacks pass their results to IPOPT. The
+continuation, the hybrid validation and the result are the same as for Levenberg-Marquardt.
 
 Multi-start and validation
 --------------------------
@@ -84,6 +89,14 @@ DEFAULT_SCHEDULE = (0.1, 0.03, 0.01, 0.003)
 
 POLISH_SCHEDULE = (0.03, 0.01, 0.003)
 """Continuation for a PSO-seeded polish: the start is already good, so it begins sharper and ends sharper."""
+
+SOLVERS = ("lm", "ipopt")
+"""The NLP solvers of :class:`NLPSettings` (``solver``)."""
+
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.tol": 1e-10,
+                 "ipopt.mu_strategy": "adaptive", "ipopt.bound_push": 1e-6, "ipopt.bound_frac": 1e-6}
+"""IPOPT options of the ``"ipopt"`` solver (quiet; the objective is normalised to 1 at each stage's start, so
+``tol`` is relative; the start is pushed at most ``1e-6`` of the box into the interior)."""
 
 
 def _logistic(z):
@@ -276,8 +289,9 @@ class NLPSettings:
         call (the swarm's compiled map, :func:`identification.gms.swarm_cost`); the ``starts`` best
         ones start the NLP. If 0, the ``starts`` points are drawn uniformly.
     max_nfev : int
-        Residual evaluations (rollouts without sensitivities) allowed per stage; each accepted step
-        also costs one rollout with sensitivities. The defaults (3 starts x 25) were chosen on a
+        Budget per stage. ``"lm"``: residual evaluations (rollouts without sensitivities); each
+        accepted step also costs one rollout with sensitivities. ``"ipopt"``: IPOPT iterations
+        (``max_iter``); each costs one rollout with sensitivities and one or more without (line search). The defaults (3 starts x 25) were chosen on a
         ``pso-vs-nlp`` record drawn with ``--seed 1``, where they beat 5 starts x 12 on every seed for
         about 30 % more time; the study reports ``--seed 0``.
     tolerance : float
@@ -285,6 +299,10 @@ class NLPSettings:
         (and, for a polish, ``J_hybrid`` is below the PSO's); otherwise the result says so.
     gauge_weight : float
         Weight (m/s) of the residual holding ``sum w`` at its starting value.
+    solver : {"lm", "ipopt"}
+        ``"lm"``: the box-projected Levenberg-Marquardt method (:meth:`_Problem.levenberg_marquardt`);
+        ``"ipopt"``: CasADi's IPOPT on the same cost and box with the exact gradient and the
+        Gauss-Newton Hessian (:meth:`_Problem.ipopt`), at most ``max_nfev`` IPOPT iterations per stage.
     ftol, xtol : float
         A stage stops when an accepted step lowers the cost by less than ``ftol`` (relative) or moves
         ``z`` (unit-box coordinates) by less than ``xtol``.
@@ -298,8 +316,11 @@ class NLPSettings:
     gauge_weight: float = 1e-3
     ftol: float = 1e-6
     xtol: float = 1e-9
+    solver: str = "lm"
 
     def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise InputError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
         try:
             schedule = tuple(float(e) for e in self.schedule)
         except (TypeError, ValueError):
@@ -388,6 +409,8 @@ class NLPFit:
         Every start.
     start_cost : float or None
         Hybrid cost of the PSO start (polish only).
+    solver : str
+        The NLP solver (:attr:`NLPSettings.solver`).
     """
 
     blocks: int
@@ -403,13 +426,14 @@ class NLPFit:
     wall_time: float
     starts: list = field(repr=False)
     start_cost: float | None = None
+    solver: str = "lm"
 
     def to_json(self) -> dict:
         """Parameters by name, costs, counts and the verdict."""
         return {"blocks": self.blocks, "params": dict(zip(self.params.names(), self.params.vector().tolist())),
                 "cost": self.cost, "smooth_cost": self.smooth_cost, "success": self.success, "message": self.message,
                 "nfev": self.nfev, "njev": self.njev, "screened": self.screened, "wall_time_s": self.wall_time,
-                "start_cost": self.start_cost,
+                "start_cost": self.start_cost, "solver": self.solver,
                 "starts": [{"hybrid_cost": s.hybrid_cost, "smooth_cost": s.smooth_cost, "eps": s.eps,
                             "stage_costs": s.stage_costs, "stage_hybrid_costs": s.stage_hybrid_costs}
                            for s in self.starts]}
@@ -421,6 +445,36 @@ def _theta_jacobian(n_blocks: int) -> ca.Function:
     theta = ca.SX.sym("theta", mapping.size1_in(0))
     p = mapping(theta)
     return ca.Function("theta_to_p_jac", [theta], [p, ca.jacobian(p, theta)])
+
+
+class _Callback(ca.Callback):
+    """A CasADi Function evaluated in Python (glue between IPOPT and the compiled rollouts), dense in and out."""
+
+    def __init__(self, name, sparsity_in, sparsity_out, function, reverse=None):
+        ca.Callback.__init__(self)
+        self._in, self._out, self._function, self._reverse = sparsity_in, sparsity_out, function, reverse
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return len(self._in)
+
+    def get_n_out(self):
+        return len(self._out)
+
+    def get_sparsity_in(self, i):
+        return self._in[i]
+
+    def get_sparsity_out(self, i):
+        return self._out[i]
+
+    def eval(self, arg):
+        return self._function(*(np.asarray(a, dtype=float).ravel() for a in arg))
+
+    def has_reverse(self, nadj):
+        return self._reverse is not None and nadj == 1
+
+    def get_reverse(self, nadj, name, inames, onames, opts):
+        return self._reverse
 
 
 class _Problem:
@@ -439,6 +493,7 @@ class _Problem:
         self.weights = slice(5, 5 + n_blocks)
         self.Ts, self.substeps = float(data.Ts), substeps
         self.nfev = self.njev = self.screened = 0
+        self._solver, self._cache = None, (None, None, None)
 
     def hybrid_cost(self, theta) -> float:
         """Eq. 5.71 of the hybrid model (the validation of every smoothed fit)."""
@@ -465,15 +520,21 @@ class _Problem:
         r = (v - self.v) * self.scale
         return np.append(np.where(np.isfinite(r), r, 1e3), self.settings.gauge_weight * (theta[self.weights].sum() - gauge))
 
-    def jacobian(self, z, eps, gauge):
+    def linearisation(self, z, eps, gauge):
+        """Residuals and their exact Jacobian ``dr/dz`` from one rollout with forward sensitivities."""
         self.njev += 1
         theta = self.theta(z)
         p, dp_dtheta = self.p(theta)
-        _, S = evaluate(self.sensitivity, p, self.u, eps)
+        v, S = evaluate(self.sensitivity, p, self.u, eps)
+        r = (v.ravel() - self.v) * self.scale
+        r = np.append(np.where(np.isfinite(r), r, 1e3), self.settings.gauge_weight * (theta[self.weights].sum() - gauge))
         J = (S[:, 1:] @ dp_dtheta) * self.width * self.scale
         gauge_row = np.zeros(theta.size)
         gauge_row[self.weights] = self.settings.gauge_weight * self.width[self.weights]
-        return np.vstack([np.where(np.isfinite(J), J, 0.0), gauge_row])
+        return r, np.vstack([np.where(np.isfinite(J), J, 0.0), gauge_row])
+
+    def jacobian(self, z, eps, gauge):
+        return self.linearisation(z, eps, gauge)[1]
 
     def smooth_cost(self, theta, eps):
         v = evaluate(self.velocity, self.p(theta)[0], self.u, eps)[0].ravel()
@@ -515,13 +576,78 @@ class _Problem:
                         return z, 1
         return z, 0
 
+    def ipopt(self, z, eps, gauge) -> tuple[np.ndarray, int]:
+        """CasADi's IPOPT on the unit cube; returns ``z`` and 1 (IPOPT reports success) or 0 (budget, failure).
+
+        The same cost as :meth:`levenberg_marquardt`, ``f(z) = r(z)^T r(z)``, divided by its value at the
+        stage's start, with the box as variable bounds. IPOPT gets the exact gradient ``2 J^T r`` and, as
+        the Hessian of the Lagrangian (no constraints), the Gauss-Newton matrix ``2 lambda_f J^T J``, both
+        from the exact residual Jacobian ``J`` of one sensitivity rollout (:meth:`linearisation`, cached
+        so that the gradient and the Hessian at one iterate share it). At most ``max_nfev`` iterations.
+        """
+        r0 = self.residuals(z, eps, gauge)
+        self._cache = (self._key(z, eps, gauge), r0, None)
+        solver = self._ipopt_solver()
+        solution = solver(x0=z, lbx=0.0, ubx=1.0, p=[eps, gauge, 1.0 / max(float(r0 @ r0), 1e-300)])
+        z_new = np.clip(np.asarray(solution["x"], dtype=float).ravel(), 0.0, 1.0)
+        return z_new, int(bool(solver.stats()["success"]))
+
+    @staticmethod
+    def _key(z, eps, gauge):
+        return np.asarray(z, dtype=float).tobytes(), float(eps), float(gauge)
+
+    def _evaluated(self, z, par, jacobian: bool):
+        """``(r, J)`` at ``z`` for ``par = [eps, gauge, scale]``, reusing the last evaluation at the same point."""
+        z, (eps, gauge, _) = np.asarray(z, dtype=float).ravel(), np.asarray(par, dtype=float).ravel()
+        key = self._key(z, eps, gauge)
+        cached_key, r, J = self._cache
+        if cached_key != key or (jacobian and J is None):
+            r, J = self.linearisation(z, eps, gauge) if jacobian else (self.residuals(z, eps, gauge), None)
+            self._cache = (key, r, J)
+        return r, J
+
+    def _ipopt_solver(self) -> ca.Function:
+        """``nlpsol("ipopt")`` over ``z`` with parameters ``[eps, gauge, scale]``, built once per problem."""
+        if self._solver is not None:
+            return self._solver
+        n = self.lower.size
+        X, P, one, empty = ca.Sparsity.dense(n, 1), ca.Sparsity.dense(3, 1), ca.Sparsity.dense(1, 1), ca.Sparsity(0, 0)
+
+        def objective(z, par):
+            r, _ = self._evaluated(z, par, False)
+            return [float(r @ r) * float(par[2])]
+
+        def gradient(z, par):
+            r, J = self._evaluated(z, par, True)
+            return [float(r @ r) * float(par[2]), 2.0 * float(par[2]) * (J.T @ r)]
+
+        def hessian(z, par, lam_f, lam_g):
+            _, J = self._evaluated(z, par, True)
+            return [ca.triu(ca.DM(2.0 * float(par[2]) * lam_f[0] * (J.T @ J)))]
+
+        def reverse(z, par, f, seed):
+            # only the z part is used (calc_lam_p is off); the cost is not differentiated in eps
+            return [seed[0] * gradient(z, par)[1], np.full(3, np.nan)]
+
+        grad_f = _Callback("gms_nlp_grad_f", [X, P], [one, X], gradient)
+        hess_lag = _Callback("gms_nlp_gauss_newton", [X, P, one, empty], [ca.Sparsity.upper(n)], hessian)
+        adjoint = _Callback("gms_nlp_adj_f", [X, P, one, one], [X, P], reverse)
+        f = _Callback("gms_nlp_f", [X, P], [one], objective, adjoint)
+        z, par = ca.MX.sym("z", n), ca.MX.sym("par", 3)
+        options = dict(IPOPT_OPTIONS, grad_f=grad_f, hess_lag=hess_lag, calc_lam_p=False)
+        options["ipopt.max_iter"] = self.settings.max_nfev
+        self._callbacks = (grad_f, hess_lag, adjoint, f)  # CasADi does not own Python callbacks: keep them alive
+        self._solver = ca.nlpsol("gms_nlp_ipopt", "ipopt", {"x": z, "p": par, "f": f(z, par)}, options)
+        return self._solver
+
     def run(self, theta0) -> NLPStart:
         nfev0, njev0 = self.nfev, self.njev
         z = self.z(theta0)
         gauge = float(self.theta(z)[self.weights].sum())
         stage_costs, stage_hybrid, status, ends = [], [], [], []
+        descend = self.ipopt if self.settings.solver == "ipopt" else self.levenberg_marquardt
         for eps in self.settings.schedule:
-            z, code = self.levenberg_marquardt(z, eps, gauge)
+            z, code = descend(z, eps, gauge)
             status.append(code)
             stage_costs.append(self.smooth_cost(self.theta(z), eps))
             stage_hybrid.append(self.hybrid_cost(self.theta(z)))
@@ -572,7 +698,8 @@ def _fit(problem: _Problem, runs: list, started: float, settings, start_cost=Non
             np.asarray(start_theta, dtype=float), best.eps)
     return NLPFit(blocks=problem.n_blocks, params=to_params(theta, problem.n_blocks), x=theta, cost=cost,
                   smooth_cost=smooth, success=success, message=message, nfev=problem.nfev, njev=problem.njev,
-                  screened=problem.screened, wall_time=time.perf_counter() - started, starts=runs, start_cost=start_cost)
+                  screened=problem.screened, wall_time=time.perf_counter() - started, starts=runs, start_cost=start_cost,
+                  solver=settings.solver)
 
 
 def identify_gms_nlp(data: ExperimentData, mass: float, n_blocks: int, rng: np.random.Generator,

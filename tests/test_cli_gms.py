@@ -99,3 +99,30 @@ def test_unknown_method_exits_2(record, tmp_path, capsys):
     out = tmp_path / "x.json"
     assert main(["identify", "gms", "--data", str(record), "--method", "ipopt", "--json", str(out)]) == 2
     assert "--method" in capsys.readouterr().err and not out.exists()
+
+
+def test_nlp_with_the_ipopt_solver(record, tmp_path, capsys):
+    out = {solver: tmp_path / f"{solver}.json" for solver in ("lm", "ipopt")}
+    codes = {solver: main(["identify", "gms", "--data", str(record), "--blocks", "1", "--method", "nlp", "--solver",
+                           solver, "--json", str(path)]) for solver, path in out.items()}
+    results = {solver: json.loads(path.read_text()) for solver, path in out.items()}
+    ipopt = results["ipopt"]
+    assert codes["ipopt"] == (0 if ipopt["success"] else 1)
+    assert ipopt["solver"] == "ipopt" and ipopt["fits"]["1"]["solver"] == "ipopt" and results["lm"]["solver"] == "lm"
+    assert "(solver ipopt)" in capsys.readouterr().out
+    # the reported cost is the hybrid model's, as for the LM route
+    from workbench.io import load_csv
+    from workbench.plants.friction import GMSParameters
+    data = load_csv(record, columns=("t", "u", "v"))
+    v = simulate_gms_mass(GMSParameters.from_vector(list(ipopt["params"].values())), 1.0, data.u, data.Ts).v
+    assert ipopt["cost"] == pytest.approx(float(np.mean((v - data.y) ** 2)), rel=1e-9)
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--solver", "ipopt"], "--solver applies to --method nlp or pso+nlp only"),
+    (["--method", "nlp", "--solver", "bfgs"], "--solver"),
+])
+def test_bad_solver_exits_2(record, tmp_path, argv, fragment, capsys):
+    out = tmp_path / "x.json"
+    assert main(["identify", "gms", "--data", str(record), "--blocks", "1", "--json", str(out)] + argv) == 2
+    assert fragment in capsys.readouterr().err and not out.exists()

@@ -24,6 +24,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from workbench.commands._argtypes import positive_float as _positive_float
+from workbench.commands._argtypes import positive_int as _positive_int
+from workbench.commands._argtypes import seed as _seed  # the plugins import these names from here too
 from workbench.errors import InputError
 
 EXIT_BAD_INPUT = 2
@@ -34,16 +37,6 @@ TUNE_MIN_DURATION = 1.0  # s: shortest experiment ``tune`` accepts (100 samples 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line and exit code 2, like every other bad input
         raise InputError(message)
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text!r}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -83,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--method", choices=["pso", "nlp", "pso+nlp"], default="pso",
                        help="gms: particle swarm (thesis 5.3), multi-start smoothed NLP with exact derivatives, or the "
                             "swarm polished by the NLP (default pso)")
+    ident.add_argument("--solver", choices=["lm", "ipopt"], help="gms, --method nlp or pso+nlp: box-projected "
+                       "Levenberg-Marquardt (default lm) or CasADi's IPOPT with the Gauss-Newton Hessian")
     ident.add_argument("--mass", type=_positive_float("--mass"), help="gms: the mass in kg (default 1)")
 
     tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
@@ -160,12 +155,15 @@ def _identify_gms(args) -> int:
 
     from identification.gms import chosen_block_count, identify_gms, validate_friction_record
     from identification.gms_fisher import identifiability
-    from identification.gms_nlp import identify_gms_nlp, polish_gms
+    from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, polish_gms
     from workbench.errors import require_positive
     from workbench.io import load_csv
 
     if args.json is not None and args.json.is_dir():
         raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
+    if args.solver is not None and args.method == "pso":
+        raise InputError("--solver applies to --method nlp or pso+nlp only (the particle swarm has no NLP solver)")
+    solver = args.solver or "lm"
     data = load_csv(args.data, columns=("t", "u", "v"), min_samples=50)
     validate_friction_record(data)
     blocks = args.blocks or (1, 2, 3, 4, 5, 6)
@@ -175,18 +173,19 @@ def _identify_gms(args) -> int:
     if args.method == "nlp":
         fits = {}
         for b in blocks:
-            fits[b] = identify_gms_nlp(data, mass, b, rng)
+            fits[b] = identify_gms_nlp(data, mass, b, rng, NLPSettings(solver=solver))
             report(b, fits[b].cost)
     else:
         fits = identify_gms(data, mass, blocks, rng, progress=report)
         if args.method == "pso+nlp":
-            fits = {b: polish_gms(data, mass, fit) for b, fit in fits.items()}
+            fits = {b: polish_gms(data, mass, fit, NLPSettings(schedule=POLISH_SCHEDULE, solver=solver))
+                    for b, fit in fits.items()}
     chosen = chosen_block_count(fits)
     fit = fits[chosen]
     noise_std = float(np.sqrt(fit.cost))
     bounds = identifiability(fit.params, mass, data.u, data.Ts, noise_std) if noise_std > 0 else None
-    print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; method {args.method}, "
-          f"block counts {', '.join(map(str, blocks))}")
+    print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; method {args.method}"
+          f"{'' if args.method == 'pso' else f' (solver {solver})'}, block counts {', '.join(map(str, blocks))}")
     for b, f in fits.items():
         print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2 on the hybrid model"
               f"{'  <- chosen (smallest within 5 % of the best)' if b == chosen else ''}")
@@ -206,7 +205,8 @@ def _identify_gms(args) -> int:
                    else " +- unidentifiable from this record")
         print(f"  {name:<{width}} = {value:<12.6g} {unit:<4}{crb}")
     identifiability_json = bounds.to_json() if bounds is not None else None
-    payload = {"method": args.method, "mass": mass, "seed": args.seed, "chosen_blocks": chosen,
+    payload = {"method": args.method, "solver": None if args.method == "pso" else solver, "mass": mass,
+               "seed": args.seed, "chosen_blocks": chosen,
                "params": dict(zip(fit.params.names(), fit.params.vector().tolist())), "cost": fit.cost,
                "success": bool(validated), "message": getattr(fit, "message", "thesis particle swarm"),
                "crb_std": identifiability_json["crb_std"] if bounds is not None else None,
@@ -220,32 +220,6 @@ def _identify_gms(args) -> int:
         print("the hybrid simulation contradicts the smoothed NLP fit: not a success", file=sys.stderr)
         return EXIT_FAILED
     return 0
-
-
-def _positive_int(flag: str):
-    """An argparse type: an integer >= 1, the error naming ``flag``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a positive integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{flag} must be a positive integer, got {text!r}")
-        return value
-    return parse
-
-
-def _positive_float(flag: str):
-    """An argparse type: a finite number > 0, the error naming ``flag``."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number, got {text!r}") from None
-        if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number, got {text!r}")
-        return value
-    return parse
 
 
 def _stribeck_order(text: str) -> int:

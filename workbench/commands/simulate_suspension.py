@@ -16,30 +16,9 @@ from __future__ import annotations
 
 import argparse
 
+from workbench.commands._argtypes import positive_float, seed
+
 HELP = "closed-loop quarter car with an MR damper or an ideal actuator on the thesis' 50 s road (thesis 4.5, 4.7)"
-
-
-def _positive(flag: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
-        if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number, got {text!r}")
-        return value
-
-    return parse
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"--seed must be a non-negative integer, got {text!r}")
-    return value
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -49,7 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from workbench.suspension import CONTROLLERS
 
     parser.add_argument("--controller", required=True, choices=CONTROLLERS, help="the scheme (see the README)")
-    parser.add_argument("--seed", type=_seed, default=0, help="seed of the random road (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the random road (default 0)")
     parser.add_argument("--json", type=Path, help="write the window RMS values as JSON here")
     parser.add_argument("--road", type=Path, help="CSV road record with columns t (s), zr_dot (m/s) (default: random road)")
     parser.add_argument("--damper", default="lugre", choices=("lugre", "bingham", "bouc-wen", "modified-bouc-wen"),
@@ -57,7 +36,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--v-max", type=float, default=None, help="largest damper voltage in V (default 2.5)")
     parser.add_argument("--sprung-mass", type=float, default=None,
                         help="sprung mass of the plant in kg (default 504.5; the LQ gain keeps the thesis car)")
-    parser.add_argument("--rms-velocity", type=_positive("--rms-velocity"), default=None,
+    parser.add_argument("--rms-velocity", type=positive_float("--rms-velocity"), default=None,
                         help="RMS road velocity of the random road in m/s (default 0.05)")
 
 

@@ -63,7 +63,6 @@ Clipped-optimal (2.48): :class:`ClippedOptimal`; constant voltage: :class:`Passi
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import ClassVar

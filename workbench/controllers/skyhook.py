@@ -42,7 +42,6 @@ SX/MX (returns a column and a scalar expression); only CasADi operations are use
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -50,8 +49,8 @@ import numpy as np
 
 from workbench.compile import compiled
 from workbench.errors import InputError, require_nonnegative, require_positive
+from workbench.plants.mr_damper import _entries, _is_symbolic  # shared float/CasADi state helpers
 
-SYMBOLIC = (ca.SX, ca.MX)
 MEAS_KEYS = ("deflection", "xdot", "zs_dot")
 """Keys of the measurement dict both laws read (``AdaptiveSkyhook`` also reads ``'force_measured'``)."""
 
@@ -66,19 +65,17 @@ def _require_vector(name: str, value, n: int, unit: str) -> tuple[float, ...]:
     return tuple(require_positive(f"{name}[{i}]", v, unit) for i, v in enumerate(entries))
 
 
-def _is_symbolic(*values) -> bool:
-    return any(isinstance(v, SYMBOLIC) for v in values)
-
-
-def _entries(state, n: int) -> list:
-    if isinstance(state, SYMBOLIC):
-        if state.numel() != n:
-            raise InputError(f"state: expected {n} entries, got {state.numel()}")
-        return [state[i] for i in range(n)]
-    values = np.asarray(state, dtype=float).reshape(-1)
-    if values.size != n:
-        raise InputError(f"state: expected {n} entries, got {values.size}")
-    return [float(v) for v in values]
+def _require_initial_estimates(owner: str, value) -> tuple[float, float, float]:
+    """``(Ms, Cs, Ks)`` of ``owner.initial`` as floats: ``Ms`` > 0 (kg), ``Cs`` >= 0 (N s/m), ``Ks`` >= 0 (N/m)."""
+    try:
+        initial = tuple(value)
+    except TypeError:
+        raise InputError(f"{owner}.initial: expected (Ms, Cs, Ks), got {value!r}") from None
+    if len(initial) != 3:
+        raise InputError(f"{owner}.initial: expected 3 entries (Ms, Cs, Ks), got {len(initial)}")
+    return (require_positive(f"{owner}.initial Ms", initial[0], "kg"),
+            require_nonnegative(f"{owner}.initial Cs", initial[1], "N s/m"),
+            require_nonnegative(f"{owner}.initial Ks", initial[2], "N/m"))
 
 
 def _measurement(meas, key: str):
@@ -198,17 +195,7 @@ class SkyhookActiveSettings:
         object.__setattr__(self, "kappa", require_positive("SkyhookActiveSettings.kappa", self.kappa, "N s/m"))
         object.__setattr__(self, "gamma", _require_vector("SkyhookActiveSettings.gamma", self.gamma, 3, "adaptation gain"))
         object.__setattr__(self, "sigma", require_nonnegative("SkyhookActiveSettings.sigma", self.sigma, "1/s"))
-        try:
-            initial = tuple(self.initial)
-        except TypeError:
-            raise InputError(f"SkyhookActiveSettings.initial: expected (Ms, Cs, Ks), got {self.initial!r}") from None
-        if len(initial) != 3:
-            raise InputError(f"SkyhookActiveSettings.initial: expected 3 entries (Ms, Cs, Ks), got {len(initial)}")
-        object.__setattr__(self, "initial", (
-            require_positive("SkyhookActiveSettings.initial Ms", initial[0], "kg"),
-            require_nonnegative("SkyhookActiveSettings.initial Cs", initial[1], "N s/m"),
-            require_nonnegative("SkyhookActiveSettings.initial Ks", initial[2], "N/m"),
-        ))
+        object.__setattr__(self, "initial", _require_initial_estimates("SkyhookActiveSettings", self.initial))
 
 
 @dataclass(frozen=True)
@@ -268,15 +255,7 @@ class AdaptiveSkyhookSettings:
         object.__setattr__(self, "gamma_2", require_positive(f"{name}.gamma_2", self.gamma_2, "adaptation gain"))
         object.__setattr__(self, "sigma_1", require_nonnegative(f"{name}.sigma_1", self.sigma_1, "1/s"))
         object.__setattr__(self, "sigma_2", require_nonnegative(f"{name}.sigma_2", self.sigma_2, "1/s"))
-        try:
-            initial = tuple(self.initial)
-        except TypeError:
-            raise InputError(f"{name}.initial: expected (Ms, Cs, Ks), got {self.initial!r}") from None
-        if len(initial) != 3:
-            raise InputError(f"{name}.initial: expected 3 entries (Ms, Cs, Ks), got {len(initial)}")
-        initial = (require_positive(f"{name}.initial Ms", initial[0], "kg"),
-                   require_nonnegative(f"{name}.initial Cs", initial[1], "N s/m"),
-                   require_nonnegative(f"{name}.initial Ks", initial[2], "N/m"))
+        initial = _require_initial_estimates(name, self.initial)
         object.__setattr__(self, "initial", initial)
         low = require_positive(f"{name}.theta_2_min", self.theta_2_min, "1/kg")
         high = require_positive(f"{name}.theta_2_max", self.theta_2_max, "1/kg")
@@ -309,6 +288,16 @@ class _ForceLaw:
         """:meth:`step_function` compiled to C (:func:`workbench.compile.compiled`; VM fallback)."""
         fun = self.step_function(h)
         return compiled(fun, key=fun.serialize())
+
+    def control_error(self, state_trajectory, deflection, zs_dot) -> np.ndarray:
+        """``xi = zs' + beta x + q`` (eq. 2.23 = 4.56) along a law-state trajectory (m/s).
+
+        ``q`` is the first entry of both laws' states; for :class:`AdaptiveSkyhook`, ``xi - chi`` is the
+        modified error 4.63.
+        """
+        values = _trajectory(state_trajectory, self.n_states)
+        return self.settings.reference.control_error(values[0], np.asarray(deflection, dtype=float),
+                                                     np.asarray(zs_dot, dtype=float))
 
 
 class SkyhookActive(_ForceLaw):
@@ -367,12 +356,6 @@ class SkyhookActive(_ForceLaw):
         """Suspension estimates ``Ms, Cs, Ks`` (kg, N s/m, N/m) along a law-state trajectory ``(4, N)``."""
         values = _trajectory(state_trajectory, self.n_states)
         return {"Ms": values[1], "Cs": values[2], "Ks": values[3]}
-
-    def control_error(self, state_trajectory, deflection, zs_dot) -> np.ndarray:
-        """``xi = zs' + beta x + q`` (eq. 2.23) along a trajectory (m/s)."""
-        values = _trajectory(state_trajectory, self.n_states)
-        return self.settings.reference.control_error(values[0], np.asarray(deflection, dtype=float),
-                                                     np.asarray(zs_dot, dtype=float))
 
 
 class AdaptiveSkyhook(_ForceLaw):
@@ -451,12 +434,6 @@ class AdaptiveSkyhook(_ForceLaw):
         theta_2 = values[3]
         return {"Ms": 1.0 / theta_2, "Cs": values[1] / theta_2, "Ks": values[2] / theta_2,
                 "theta_S1_1": values[1], "theta_S1_2": values[2], "theta_S2": theta_2, "chi": values[4]}
-
-    def control_error(self, state_trajectory, deflection, zs_dot) -> np.ndarray:
-        """``xi = zs' + beta x + q`` (eq. 4.56) along a trajectory (m/s); ``xi - chi`` is the modified error 4.63."""
-        values = _trajectory(state_trajectory, self.n_states)
-        return self.settings.reference.control_error(values[0], np.asarray(deflection, dtype=float),
-                                                     np.asarray(zs_dot, dtype=float))
 
 
 def true_parameters(Ms: float, Cs: float, Ks: float) -> dict[str, float]:

@@ -58,6 +58,17 @@ from workbench.errors import InputError, require_nonnegative, require_positive
 SYMBOLIC = (ca.SX, ca.MX)
 
 
+def _require_finite(name: str, value) -> float:
+    """Return ``float(value)`` or raise :class:`InputError` if it is not a finite number (of either sign)."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    return number
+
+
 def _numeric(value):
     """A float for a numeric CasADi result (``if_else`` turns floats into DM); symbols unchanged."""
     if isinstance(value, SYMBOLIC):
@@ -149,7 +160,7 @@ class LuGreDamperParameters:
 
     def __post_init__(self):
         for name, unit in zip(PARAMETER_NAMES, PARAMETER_UNITS):
-            check = require_positive if name == "a_0" else _require_nonnegative
+            check = require_positive if name == "a_0" else require_nonnegative
             object.__setattr__(self, name, check(name, getattr(self, name), unit))
         object.__setattr__(self, "v_max", require_positive("v_max", self.v_max, "V"))
 
@@ -420,13 +431,7 @@ class BinghamDamper(_Damper):
     def __post_init__(self):
         for name in ("F_Ca", "F_Cb", "c_0a", "c_0b"):
             object.__setattr__(self, name, require_nonnegative(name, getattr(self, name)))
-        try:
-            F_0 = float(self.F_0)
-        except (TypeError, ValueError):
-            raise InputError(f"F_0: expected a number, got {self.F_0!r}") from None
-        if not math.isfinite(F_0):
-            raise InputError(f"F_0 must be finite, got {self.F_0!r}")
-        object.__setattr__(self, "F_0", F_0)
+        object.__setattr__(self, "F_0", _require_finite("F_0", self.F_0))
         object.__setattr__(self, "v_max", require_positive("v_max", self.v_max, "V"))
 
     def step(self, state, xdot, voltage, h: float = 1e-3):
@@ -496,13 +501,7 @@ class BoucWenParameters:
         if n < 1:
             raise InputError(f"n must be >= 1, got {self.n!r}")
         object.__setattr__(self, "n", n)
-        try:
-            x_0 = float(self.x_0)
-        except (TypeError, ValueError):
-            raise InputError(f"x_0: expected a number, got {self.x_0!r}") from None
-        if not math.isfinite(x_0):
-            raise InputError(f"x_0 must be finite, got {self.x_0!r}")
-        object.__setattr__(self, "x_0", x_0)
+        object.__setattr__(self, "x_0", _require_finite("x_0", self.x_0))
 
 
 def _bw_zdot(z, rel_vel, p: BoucWenParameters):
