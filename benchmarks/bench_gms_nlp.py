@@ -24,8 +24,10 @@ on the ``pso-vs-nlp`` study's record and settings (its ``--seed 0`` record: 2 s,
 500 screened starts per seed, ``identify_gms_nlp`` with the study's :class:`NLPSettings`), in the same
 run, seeds ``0..--seeds-1`` of the study's NLP streams. Two IPOPT budgets: the same nominal budget
 (25 IPOPT iterations per stage, ``max_nfev = 25``) and about the same number of sensitivity rollouts
-as LM (10 iterations). Prints per seed the final *hybrid* J / noise floor, each start's J / floor, the
-rollouts without and with sensitivities, the wall time, and the medians and the wall-time ratios to LM.
+as LM (10 iterations); and LM with 3x its budget (75 evaluations per stage, about the wall time of
+IPOPT with 25 iterations), to tell the solver from the budget. Prints per seed the final *hybrid*
+J / noise floor, each start's J / floor, the rollouts without and with sensitivities, the wall time,
+and the medians and the wall-time ratios to LM.
 ``--quick`` runs one seed.
 
 Run: ``python benchmarks/bench_gms_nlp.py [--quick] [--repeats N] [--seed S] [--blas-threads N]
@@ -114,9 +116,11 @@ def solvers(args) -> int:
     floor = float(np.mean((v - truth.v) ** 2))
     variants = {"LM, 25 evaluations per stage (study)": replace(study.nlp, solver="lm"),
                 "IPOPT, 25 iterations per stage": replace(study.nlp, solver="ipopt"),
-                "IPOPT, 10 iterations per stage": replace(study.nlp, solver="ipopt", max_nfev=10)}
-    for settings in (NLPSettings(starts=1, screening=1, max_nfev=2, schedule=(0.1,), solver=s) for s in ("lm", "ipopt")):
-        identify_gms_nlp(data, study.mass, study.blocks, np.random.default_rng(0), settings, study.substeps)  # warm-up
+                "IPOPT, 10 iterations per stage": replace(study.nlp, solver="ipopt", max_nfev=10),
+                "LM, 75 evaluations per stage": replace(study.nlp, solver="lm", max_nfev=75)}
+    for solver in ("lm", "ipopt"):  # warm-up: compilation and IPOPT's first call outside the timings
+        settings = NLPSettings(starts=1, screening=1, max_nfev=2, schedule=(0.1,), solver=solver)
+        identify_gms_nlp(data, study.mass, study.blocks, np.random.default_rng(0), settings, study.substeps)
     print(machine_line())
     print(f"pso-vs-nlp record: {data.n_samples} samples, {study.blocks} blocks, noise floor {floor:.3e} (m/s)^2; "
           "J on the hybrid model; rollouts = plain + with sensitivities (+ 500 hybrid screening rollouts each)")
@@ -128,8 +132,8 @@ def solvers(args) -> int:
             wall = time.perf_counter() - started
             rows[name].append((fit.cost / floor, fit.nfev, fit.njev, wall))
             starts = ", ".join(f"{s.hybrid_cost / floor:.3g}" for s in fit.starts)
-            print(f"seed {seed}  {name:<38s} J/floor {fit.cost / floor:8.3f}  (starts {starts})  rollouts {fit.nfev:5d} + "
-                  f"{fit.njev:4d}  {wall:6.1f} s", flush=True)
+            print(f"seed {seed}  {name:<38s} J/floor {fit.cost / floor:8.3f}  (starts {starts})  "
+                  f"rollouts {fit.nfev:5d} + {fit.njev:4d}  {wall:6.1f} s", flush=True)
     base = float(np.median([r[3] for r in rows[next(iter(variants))]]))
     print("medians over seeds:")
     for name, values in rows.items():

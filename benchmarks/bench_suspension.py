@@ -10,13 +10,28 @@ Cases (the thesis road of ``workbench.road.thesis_road(default_rng(--seed))``, 5
   inverse by forward modelling: observer, normalised adaptive law, dead zone, saturation), ``lq-inverse`` (10-term
   inverse model, robustifying term) and, when ``workbench.controllers.skyhook`` exists, ``skyhook-forward`` and
   ``skyhook-inverse`` (adaptive skyhook with the auxiliary error *and* an adaptive inverse: every adaptive law of
-  chapter 4 in one run). The 100 ms target is judged on the slowest of them.
-* ours, whole call: ``simulate_suspension(...)`` as a user calls it (builds the one-sample Function, looks the
-  compiled rollout up in the process cache, runs it, unpacks the result).
-* baseline: ``lq-forward`` as a plain Python/NumPy loop (one sample at a time: numpy RK4 of the car, the LuGre step,
-  the forward-model observer and normalised law of ``workbench.controllers.mr_inverse`` written out in floats with
-  the same settings, mirroring its code as of 2026-12-12, the LQ force). Before timing it is checked to reproduce ``simulate_suspension``'s seat
-  acceleration to 1e-6 relative. The speed-up is baseline / ours (kernel and whole call), same run.
+  chapter 4 in one run).
+* ours, whole call: ``simulate_suspension(...)`` as a user calls it, repeatedly as a study does (several road
+  seeds, one scheme): validates, looks the loaded rollout up by the loops' settings (``workbench.suspension.loop_key``),
+  runs it writing into fresh numpy arrays, checks divergence and returns views. The 100 ms target is judged on the
+  slowest scheme's whole call. Also shown, per scheme: its *first* call (after ``clear_rollout_cache()``: builds
+  the one-sample Function, hashes its serialisation and loads the library from the disk cache; gcc does not run).
+  In a fresh interpreter the laws' own caches are cold too: the first call then took 100-145 ms (2026-12-12).
+* baselines: ``lq-forward`` and ``skyhook-inverse`` as plain Python/NumPy loops (one sample at a time: numpy RK4
+  of the car, the LuGre step, and the laws of ``workbench.controllers.mr_inverse`` / ``skyhook`` written out in
+  floats with the same settings, mirroring their code as of 2026-12-12: the LQ force, the forward-model observer
+  and normalised law; the adaptive skyhook with chi and the inverse-model law with its Newton solve). Before
+  timing each is checked to reproduce ``simulate_suspension``'s seat acceleration to 1e-6 relative. The speed-up
+  is the scheme's baseline / ours (whole call and kernel), same run; target 2 is judged on the smaller one.
+
+Kernel notes (measured 2026-12-12 while building this): ``-fno-semantic-interposition`` (now used, see
+``workbench.suspension.ROLLOUT_FLAGS``) gives -10 %, bit-identical; ``-O1/-O3``, ``-fno-math-errno``, ``-fno-plt``
+change the kernels by < 3 %; a mapaccum ``base`` of 50 instead of 10 (fewer nested copies) saves ~1.3 ms per run
+(not adopted: it would invalidate every cached library again for 3-10 %). The inverse-law kernels are bound by
+libm's ``tanh`` (glibc's ``tanh`` calls ``expm1``) in the 12 Newton iterations of the robust error
+(``mr_inverse.solve_robust_error``): each iteration costs ~2.6 ms per 50 s run (``lq-inverse``: 12 iterations
+48 ms, 8: 38 ms, 0: 17 ms; 8 iterations gave bit-identical runs of lq-inverse and skyhook-inverse on three thesis
+roads, 5-6 agreed to 1e-13). The law is left at 12 (its owner's choice).
 
 Run: ``python benchmarks/bench_suspension.py [--quick] [--strict] [--seed S] [--blas-threads N]``.
 """
@@ -39,7 +54,8 @@ import numpy as np  # noqa: E402
 from _common import buffer_kernel, machine_line, measure  # noqa: E402
 from workbench.plants.quarter_car import THESIS_CAR, state_space  # noqa: E402
 from workbench.road import thesis_road  # noqa: E402
-from workbench.suspension import make_scheme, one_sample_function, rollout_function, simulate_suspension  # noqa: E402
+from workbench.suspension import (clear_rollout_cache, make_scheme, one_sample_function, rollout_function,  # noqa: E402
+                                  simulate_suspension)
 
 TARGET_MS = 100.0
 TARGET_SPEEDUP = 30.0
@@ -132,6 +148,97 @@ def numpy_loop_lq_forward(road, scheme):
     return acc
 
 
+def numpy_loop_skyhook_inverse(road, scheme):
+    """The skyhook-inverse closed loop (adaptive skyhook 4.55-4.65 + inverse-model law 4.87-4.99 + LuGre damper +
+    car), one sample at a time in floats and numpy: every adaptive law of chapter 4 (the second baseline)."""
+    A, b, e = state_space(THESIS_CAR)
+    sky = scheme.force_law.settings
+    ref = sky.reference
+    omega2, two_zeta_omega, beta = ref.omega ** 2, 2 * ref.zeta * ref.omega, ref.beta
+    kappa, (g11, g12), g2, s1, s2 = sky.kappa, sky.gamma_1, sky.gamma_2, sky.sigma_1, sky.sigma_2
+    th2_low, th2_high = sky.theta_2_min, sky.theta_2_max
+    inv = scheme.damper_law.settings
+    exponents = inv.exponents()
+    scales = inv.scales().tolist()
+    shape = None if inv.gain_shape is None else np.asarray(inv.gain_shape, dtype=float).reshape(len(scales), -1).tolist()
+    gamma, leak, gamma_d, sigma_d, eta, a_c, b_c, c_2 = (inv.gamma, inv.leakage, inv.gamma_delta, inv.sigma_delta,
+                                                        inv.eta_c, inv.a, inv.b, inv.c_2)
+    a0_law, v_max_law = inv.a_0, inv.v_max
+    from workbench.controllers.mr_inverse import NEWTON_ITERATIONS
+
+    dp = scheme.damper.params
+    h = road.h
+    q, th11, th12, th2, chi, fa_prev = scheme.force_law.initial_state().tolist()
+    law0 = scheme.damper_law.initial_state().tolist()
+    k_terms = len(scales)
+    theta, delta_c, z_law, xdot_prev, v_prev, t_law = law0[:k_terms], *law0[k_terms:]
+    z = 0.0
+    x = np.zeros(4)
+    force_prev = 0.0
+    acc = np.empty(road.n_samples)
+
+    def phi1(sv):
+        return -math.expm1(-sv) / sv if sv > 1e-8 else 1.0 - 0.5 * sv
+
+    def regressor(force, xd, zz):
+        base = force * (1.0 if xd > 0 else -1.0 if xd < 0 else 0.0)
+        ax, az = abs(xd), abs(zz)
+        return [base * ax ** i * az ** j for i, j in exponents]
+
+    def f(xv, F, zr):
+        return A @ xv + b * F + e * zr
+
+    for kk, zr_dot in enumerate(road.zr_dot):
+        defl, zs_dot, xdot = x[0], x[1], x[1] - x[3]
+        # adaptive skyhook 4.56-4.65 (force_measured: the damper force of the previous sample)
+        xi = zs_dot + beta * defl + q
+        w = omega2 * defl - two_zeta_omega * q + beta * xdot
+        FA = (kappa * xi - th11 * xdot - th12 * defl + w) / th2
+        xi_t = xi - chi
+        th11_n = th11 + h * (-g11 * xdot * xi_t - s1 * g11 * th11)
+        th12_n = th12 + h * (-g12 * defl * xi_t - s1 * g12 * th12)
+        th2_n = min(max(th2 + h * (-g2 * xi_t * force_prev - s2 * g2 * th2), th2_low), th2_high)
+        chi_n = chi + h * (-kappa * chi + th2 * (fa_prev - force_prev))
+        q_n = q + h * (omega2 * defl - two_zeta_omega * q)
+        q, th11, th12, th2, chi, fa_prev = q_n, th11_n, th12_n, th2_n, chi_n, FA
+        # inverse-model law: update with the previous sample (4.92-4.96), robust error by Newton
+        phi = regressor(force_prev, xdot_prev, z_law)
+        scaled = [pi / si for pi, si in zip(phi, scales)]
+        norm = math.sqrt(c_2 + sum(sv * sv for sv in scaled))
+        e0 = (sum(ti * pi for ti, pi in zip(theta, phi)) - v_prev) / norm
+        c, kg = delta_c * eta, a_c + b_c * t_law
+        mag = abs(e0)
+        eps = max(mag - c, 0.0)
+        for _ in range(NEWTON_ITERATIONS):
+            th = math.tanh(kg * eps)
+            eps = min(max(eps - (eps + c * th - mag) / (1.0 + c * kg * (1.0 - th * th)), 0.0), mag)
+        eps = eps if e0 >= 0 else -eps
+        err = eps / norm
+        if shape is not None:
+            scaled = [sum(shape[i][j] * scaled[j] for j in range(k_terms)) for i in range(k_terms)]
+        theta = [ti - h * gamma * (qi / si * err + leak * ti) for ti, si, qi in zip(theta, scales, scaled)]
+        delta_c = delta_c + h * gamma_d * (abs(eps) - sigma_d * delta_c)
+        sv = a0_law * abs(xdot_prev) * h
+        z_law = z_law * math.exp(-sv) + xdot_prev * h * phi1(sv)
+        v = sum(ti * pi for ti, pi in zip(theta, regressor(FA, xdot, z_law)))
+        v = min(max(v, 0.0), v_max_law)
+        v = min(max(v, 0.0), dp.v_max)
+        xdot_prev, v_prev, t_law = xdot, v, t_law + h
+        # LuGre damper 4.5-4.6
+        zdot = xdot - dp.a_0 * abs(xdot) * z
+        F = dp.sigma_a * z + dp.sigma_0 * z * v + dp.sigma_1 * zdot + dp.sigma_2 * xdot + dp.sigma_b * xdot * v
+        sz = dp.a_0 * abs(xdot) * h
+        z = z * math.exp(-sz) + xdot * h * phi1(sz)
+        acc[kk] = (-THESIS_CAR.Cs * xdot - THESIS_CAR.Ks * x[0] - F) / THESIS_CAR.Ms
+        k1 = f(x, F, zr_dot)
+        k2 = f(x + h / 2 * k1, F, zr_dot)
+        k3 = f(x + h / 2 * k2, F, zr_dot)
+        k4 = f(x + h * k3, F, zr_dot)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        force_prev = F
+    return acc
+
+
 def main() -> int:
     quick = ARGS.quick
     repeats = ARGS.repeats or (3 if quick else 15)
@@ -151,37 +258,56 @@ def main() -> int:
         scheme = make_scheme(name)
         kernel = kernel_case(scheme, road)
         t_kernel = measure(kernel, repeats)
-        t_call = measure(lambda scheme=scheme: simulate_suspension(THESIS_CAR, road, scheme.force_law,
-                                                                   scheme.damper_law, scheme.damper), repeats)
-        results[name] = (t_kernel, t_call, scheme)
-    scheme = results["lq-forward"][2]
-    reference = simulate_suspension(THESIS_CAR, road, scheme.force_law, scheme.damper_law, scheme.damper)
-    loop = measure(lambda: numpy_loop_lq_forward(road, scheme), 1 if quick else 3, warmup=False)
-    agreement = float(np.max(np.abs(loop.result - reference.seat_acceleration)) / np.max(np.abs(reference.seat_acceleration)))
-    print()
-    print(f"{'case':<44}{'median ms':>11}{'min ms':>9}{'runs':>6}")
-    for name, (t_kernel, t_call, _) in results.items():
-        print(f"{name + ': compiled kernel (buffer)':<44}{1e3 * t_kernel.median:>11.2f}{1e3 * t_kernel.min:>9.2f}{t_kernel.runs:>6}")
-        print(f"{name + ': simulate_suspension() call':<44}{1e3 * t_call.median:>11.2f}{1e3 * t_call.min:>9.2f}{t_call.runs:>6}")
-    print(f"{'lq-forward: plain NumPy loop (baseline)':<44}{1e3 * loop.median:>11.1f}{1e3 * loop.min:>9.1f}{loop.runs:>6}")
-    print(f"baseline agrees with simulate_suspension: max |acc difference| / max |acc| = {agreement:.1e}")
-    slowest = max(results, key=lambda n: results[n][0].median)
-    slowest_call = max(results, key=lambda n: results[n][1].median)
-    speed_kernel = loop.median / results["lq-forward"][0].median
-    speed_call = loop.median / results["lq-forward"][1].median
-    ok_time = results[slowest][0].median * 1e3 < TARGET_MS
-    ok_speed = speed_kernel >= TARGET_SPEEDUP
-    print()
-    print(f"target 1: slowest compiled run ({slowest}) {1e3 * results[slowest][0].median:.1f} ms < {TARGET_MS:.0f} ms: "
-          f"{'PASS' if ok_time else 'FAIL'} (whole simulate_suspension call, slowest {slowest_call}: "
-          f"{1e3 * results[slowest_call][1].median:.1f} ms)")
-    print(f"target 2: lq-forward speed-up over the NumPy loop {speed_kernel:.0f}x (kernel), {speed_call:.0f}x (whole call) "
-          f">= {TARGET_SPEEDUP:.0f}x: {'PASS' if ok_speed else 'FAIL'}")
-    ok_agree = agreement < 1e-6
-    if not ok_agree:
-        print("WARNING: the baseline does not reproduce the library run; the speed-up compares different loops")
-    return 1 if ARGS.strict and not (ok_time and ok_speed and ok_agree) else 0
 
+        def call(scheme=scheme):
+            return simulate_suspension(THESIS_CAR, road, scheme.force_law, scheme.damper_law, scheme.damper)
+
+        def first_call(call=call):
+            clear_rollout_cache()
+            return call()
+
+        t_first = measure(first_call, max(1, repeats // 5))
+        t_call = measure(call, repeats)
+        results[name] = (t_kernel, t_call, t_first, scheme)
+    baselines = {"lq-forward": numpy_loop_lq_forward, "skyhook-inverse": numpy_loop_skyhook_inverse}
+    loops = {}
+    for name, loop_fn in baselines.items():
+        if name not in results:
+            continue
+        scheme = results[name][3]
+        reference = simulate_suspension(THESIS_CAR, road, scheme.force_law, scheme.damper_law, scheme.damper)
+        loop = measure(lambda loop_fn=loop_fn, scheme=scheme: loop_fn(road, scheme), 1 if quick else 3, warmup=False)
+        scale = np.max(np.abs(reference.seat_acceleration))
+        loops[name] = (loop, float(np.max(np.abs(loop.result - reference.seat_acceleration)) / scale))
+    print()
+    print(f"{'case':<52}{'median ms':>11}{'min ms':>9}{'runs':>6}{'speed-up':>10}")
+    for name, (t_kernel, t_call, t_first, _) in results.items():
+        for label, t in (("simulate_suspension() call", t_call), ("compiled kernel (buffer)", t_kernel),
+                         ("first call (rollout cache cleared)", t_first)):
+            ratio = f"{loops[name][0].median / t.median:>9.0f}x" if name in loops else ""
+            print(f"{name + ': ' + label:<52}{1e3 * t.median:>11.2f}{1e3 * t.min:>9.2f}{t.runs:>6}{ratio}")
+    for name, (loop, agreement) in loops.items():
+        print(f"{name + ': plain NumPy loop (baseline)':<52}{1e3 * loop.median:>11.1f}{1e3 * loop.min:>9.1f}{loop.runs:>6}")
+    for name, (loop, agreement) in loops.items():
+        print(f"{name} baseline agrees with simulate_suspension: max |acc difference| / max |acc| = {agreement:.1e}")
+    print("(speed-up: the scheme's own NumPy loop median over the case's median, same run)")
+    slowest_call = max(results, key=lambda n: results[n][1].median)
+    slowest_kernel = max(results, key=lambda n: results[n][0].median)
+    speed_call = {name: loop.median / results[name][1].median for name, (loop, _) in loops.items()}
+    speed_kernel = {name: loop.median / results[name][0].median for name, (loop, _) in loops.items()}
+    ok_time = results[slowest_call][1].median * 1e3 < TARGET_MS
+    ok_speed = min(speed_call.values()) >= TARGET_SPEEDUP
+    print()
+    print(f"target 1: slowest whole simulate_suspension call ({slowest_call}) {1e3 * results[slowest_call][1].median:.1f} ms "
+          f"< {TARGET_MS:.0f} ms: {'PASS' if ok_time else 'FAIL'} (slowest compiled kernel, {slowest_kernel}: "
+          f"{1e3 * results[slowest_kernel][0].median:.1f} ms)")
+    print("target 2: speed-up over the NumPy loop "
+          + ", ".join(f"{n} {speed_call[n]:.0f}x (whole call) / {speed_kernel[n]:.0f}x (kernel)" for n in speed_call)
+          + f" >= {TARGET_SPEEDUP:.0f}x: {'PASS' if ok_speed else 'FAIL'}")
+    ok_agree = all(agreement < 1e-6 for _, agreement in loops.values())
+    if not ok_agree:
+        print("WARNING: a baseline does not reproduce the library run; its speed-up compares different loops")
+    return 1 if ARGS.strict and not (ok_time and ok_speed and ok_agree) else 0
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -291,7 +291,8 @@ class NLPSettings:
     max_nfev : int
         Budget per stage. ``"lm"``: residual evaluations (rollouts without sensitivities); each
         accepted step also costs one rollout with sensitivities. ``"ipopt"``: IPOPT iterations
-        (``max_iter``); each costs one rollout with sensitivities and one or more without (line search). The defaults (3 starts x 25) were chosen on a
+        (``max_iter``); each costs one rollout with sensitivities and one or more without (line search).
+        The defaults (3 starts x 25) were chosen on a
         ``pso-vs-nlp`` record drawn with ``--seed 1``, where they beat 5 starts x 12 on every seed for
         about 30 % more time; the study reports ``--seed 0``.
     tolerance : float
@@ -305,7 +306,8 @@ class NLPSettings:
         Gauss-Newton Hessian (:meth:`_Problem.ipopt`), at most ``max_nfev`` IPOPT iterations per stage.
     ftol, xtol : float
         A stage stops when an accepted step lowers the cost by less than ``ftol`` (relative) or moves
-        ``z`` (unit-box coordinates) by less than ``xtol``.
+        ``z`` (unit-box coordinates) by less than ``xtol`` (``"lm"``; IPOPT stops on its own ``tol``,
+        :data:`IPOPT_OPTIONS`).
     """
 
     schedule: tuple = DEFAULT_SCHEDULE
@@ -448,7 +450,7 @@ def _theta_jacobian(n_blocks: int) -> ca.Function:
 
 
 class _Callback(ca.Callback):
-    """A CasADi Function evaluated in Python (glue between IPOPT and the compiled rollouts), dense in and out."""
+    """A CasADi Function evaluated in Python (glue between IPOPT and the compiled rollouts), given sparsities."""
 
     def __init__(self, name, sparsity_in, sparsity_out, function, reverse=None):
         ca.Callback.__init__(self)
@@ -527,7 +529,8 @@ class _Problem:
         p, dp_dtheta = self.p(theta)
         v, S = evaluate(self.sensitivity, p, self.u, eps)
         r = (v.ravel() - self.v) * self.scale
-        r = np.append(np.where(np.isfinite(r), r, 1e3), self.settings.gauge_weight * (theta[self.weights].sum() - gauge))
+        gauge_residual = self.settings.gauge_weight * (theta[self.weights].sum() - gauge)
+        r = np.append(np.where(np.isfinite(r), r, 1e3), gauge_residual)
         J = (S[:, 1:] @ dp_dtheta) * self.width * self.scale
         gauge_row = np.zeros(theta.size)
         gauge_row[self.weights] = self.settings.gauge_weight * self.width[self.weights]
@@ -579,11 +582,12 @@ class _Problem:
     def ipopt(self, z, eps, gauge) -> tuple[np.ndarray, int]:
         """CasADi's IPOPT on the unit cube; returns ``z`` and 1 (IPOPT reports success) or 0 (budget, failure).
 
-        The same cost as :meth:`levenberg_marquardt`, ``f(z) = r(z)^T r(z)``, divided by its value at the
-        stage's start, with the box as variable bounds. IPOPT gets the exact gradient ``2 J^T r`` and, as
-        the Hessian of the Lagrangian (no constraints), the Gauss-Newton matrix ``2 lambda_f J^T J``, both
-        from the exact residual Jacobian ``J`` of one sensitivity rollout (:meth:`linearisation`, cached
-        so that the gradient and the Hessian at one iterate share it). At most ``max_nfev`` iterations.
+        The same cost as :meth:`levenberg_marquardt`, ``f(z) = r(z)^T r(z)`` (eq. 5.71 and the gauge),
+        divided by its value at the stage's start, with the box as variable bounds. IPOPT gets the exact
+        gradient ``2 J^T r`` and, as the Hessian of the Lagrangian (no constraints), the Gauss-Newton
+        matrix ``2 lambda_f J^T J``, both from the exact residual Jacobian ``J`` of one sensitivity
+        rollout (:meth:`linearisation`, cached so that the gradient and the Hessian at one iterate share
+        it). At most ``max_nfev`` iterations.
         """
         r0 = self.residuals(z, eps, gauge)
         self._cache = (self._key(z, eps, gauge), r0, None)
@@ -698,8 +702,8 @@ def _fit(problem: _Problem, runs: list, started: float, settings, start_cost=Non
             np.asarray(start_theta, dtype=float), best.eps)
     return NLPFit(blocks=problem.n_blocks, params=to_params(theta, problem.n_blocks), x=theta, cost=cost,
                   smooth_cost=smooth, success=success, message=message, nfev=problem.nfev, njev=problem.njev,
-                  screened=problem.screened, wall_time=time.perf_counter() - started, starts=runs, start_cost=start_cost,
-                  solver=settings.solver)
+                  screened=problem.screened, wall_time=time.perf_counter() - started, starts=runs,
+                  start_cost=start_cost, solver=settings.solver)
 
 
 def identify_gms_nlp(data: ExperimentData, mass: float, n_blocks: int, rng: np.random.Generator,

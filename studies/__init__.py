@@ -131,5 +131,14 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~10 s",
             module="studies.friction_control",
         ),
+        StudyInfo(
+            name="gms-block-count",
+            title="Choosing the number of GMS blocks from the best cost: thesis swarm, multi-start NLP and nested "
+                  "NLP against the noise floor for 1 to 6 blocks, stick-slip and random-force records",
+            regenerates=("Fig 5.9a (block-count choice)",),
+            runtime_full="~70 s",
+            runtime_quick="~10 s",
+            module="studies.gms_block_count",
+        ),
     )
 }

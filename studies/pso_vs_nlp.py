@@ -7,7 +7,9 @@ noise), one box (:func:`identification.gms.search_bounds`), four blocks. Per see
 * ``NLP``: multi-start smoothed least squares with exact sensitivities and continuation of the
   sharpness (:func:`identification.gms_nlp.identify_gms_nlp`), started from the best few of a
   uniform screening sample scored on the hybrid model;
-* ``PSO+NLP``: the same seed's swarm result polished by the NLP (:func:`identification.gms_nlp.polish_gms`).
+* ``PSO+NLP``: the same seed's swarm result polished by the NLP (:func:`identification.gms_nlp.polish_gms`);
+* ``NLP (IPOPT)``: the ``NLP`` row's problem, starts and continuation solved by CasADi's IPOPT with the
+  exact gradient and the Gauss-Newton Hessian instead of Levenberg-Marquardt (``solver="ipopt"``).
 
 Every result is scored on the *hybrid* model (eq. 5.71): the cost ``J``, ``J`` over the noise floor (the
 cost of the true parameters on the same record), a success when ``J <= 1.5`` floor, the parameter errors
@@ -35,7 +37,7 @@ from studies.gms_pso import THESIS_TABLE_5_1  # noqa: E402
 from workbench.experiment import ExperimentData  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, simulate_gms_mass  # noqa: E402
 
-METHODS = ("PSO", "NLP", "PSO+NLP")
+METHODS = ("PSO", "NLP", "PSO+NLP", "NLP (IPOPT)")
 SUCCESS_RATIO = 1.5
 
 
@@ -67,6 +69,11 @@ class PSOvsNLPSettings:
         the hybrid model (a fifth of the swarm's 2550 evaluations).
     polish : NLPSettings
         The PSO-seeded NLP.
+    ipopt : NLPSettings
+        The ``NLP`` settings with ``solver="ipopt"`` and 10 IPOPT iterations per stage: about the LM's
+        number of sensitivity rollouts (LM: about 10 accepted steps in 25 evaluations per stage), so
+        about the same work; measured against 25 iterations in ``benchmarks/bench_gms_nlp.py --solvers``
+        (better cost, 3x the wall time, which would take the study beyond its time budget).
     """
 
     duration: float = 2.0
@@ -82,11 +89,18 @@ class PSOvsNLPSettings:
     swarm: PSOSettings = PSOSettings()
     nlp: NLPSettings = NLPSettings()
     polish: NLPSettings = NLPSettings(schedule=POLISH_SCHEDULE)
+    ipopt: NLPSettings = NLPSettings(solver="ipopt", max_nfev=10)
 
 
 QUICK = PSOvsNLPSettings(duration=1.0, seeds=2, swarm=PSOSettings(particles=12, iterations=6),
                          nlp=NLPSettings(schedule=(0.03, 0.01), starts=2, screening=20, max_nfev=5),
-                         polish=NLPSettings(schedule=(0.01,), max_nfev=5))
+                         polish=NLPSettings(schedule=(0.01,), max_nfev=5),
+                         ipopt=NLPSettings(schedule=(0.03, 0.01), starts=2, screening=20, max_nfev=2, solver="ipopt"))
+
+
+def _slug(method: str) -> str:
+    """The method's name as a Rerun entity path part (``NLP (IPOPT)`` -> ``NLP_IPOPT``)."""
+    return method.replace(" (", "_").replace(")", "")
 
 
 def _errors(params) -> dict:
@@ -116,6 +130,9 @@ def run(context: StudyContext) -> dict:
         nlp_fit = identify_gms_nlp(data, settings.mass, settings.blocks, context.rng(3, seed), settings.nlp,
                                    settings.substeps)
         polished = polish_gms(data, settings.mass, pso_fit, settings.polish, settings.substeps)
+        # the same stream as the NLP row: the same screened starts, a paired comparison of the two solvers
+        ipopt_fit = identify_gms_nlp(data, settings.mass, settings.blocks, context.rng(3, seed), settings.ipopt,
+                                     settings.substeps)
         entries = {
             "PSO": (pso_fit.params, pso_fit.cost, pso_fit.swarm.nfev, 0, pso_time, True, "thesis swarm"),
             "NLP": (nlp_fit.params, nlp_fit.cost, nlp_fit.nfev + nlp_fit.screened, nlp_fit.njev, nlp_fit.wall_time,
@@ -123,6 +140,8 @@ def run(context: StudyContext) -> dict:
                     nlp_fit.message),
             "PSO+NLP": (polished.params, polished.cost, pso_fit.swarm.nfev + polished.nfev, polished.njev,
                         pso_time + polished.wall_time, polished.success, polished.message),
+            "NLP (IPOPT)": (ipopt_fit.params, ipopt_fit.cost, ipopt_fit.nfev + ipopt_fit.screened, ipopt_fit.njev,
+                            ipopt_fit.wall_time, ipopt_fit.success, ipopt_fit.message),
         }
         start_ratios = sorted(float(start.hybrid_cost / floor) for start in nlp_fit.starts)
         stages = [code for start in nlp_fit.starts for code in start.status]
@@ -134,11 +153,11 @@ def run(context: StudyContext) -> dict:
                                  "params": dict(zip(params.names(), params.vector().tolist())),
                                  "nlp_start_ratios": start_ratios if method == "NLP" else None,
                                  "nlp_stages_converged": [int(sum(stages)), len(stages)] if method == "NLP" else None})
-            context.recording.log_iteration(f"pso_vs_nlp/J_over_floor/{method}", seed, cost / floor)
+            context.recording.log_iteration(f"pso_vs_nlp/J_over_floor/{_slug(method)}", seed, cost / floor)
         context.recording.log_series(f"pso_vs_nlp/pso_history/seed_{seed}", np.arange(pso_fit.swarm.history.size),
                                      pso_fit.swarm.history / floor, names=["best J / floor"], timeline="iteration")
         context.progress(f"seed {seed}: J/floor PSO {pso_fit.cost / floor:.2f}, NLP {nlp_fit.cost / floor:.2f}, "
-                         f"PSO+NLP {polished.cost / floor:.2f}")
+                         f"PSO+NLP {polished.cost / floor:.2f}, NLP (IPOPT) {ipopt_fit.cost / floor:.2f}")
     summary = {method: _summary(rows) for method, rows in runs.items()}
     best = {method: min(rows, key=lambda r: r["cost"]) for method, rows in runs.items()}
     simulated = {m: simulate_gms_mass(type(THESIS_GMS).from_vector(list(best[m]["params"].values())), settings.mass, u,
@@ -159,7 +178,8 @@ def run(context: StudyContext) -> dict:
               all(r["cost"] <= p["cost"] * (1 + 1e-12) for r, p in zip(runs["PSO+NLP"], runs["PSO"]))),
     ]
     context.recording.set_default_layout(time_series=["pso_vs_nlp/velocity", "pso_vs_nlp/force"],
-                                         iteration_series=[f"pso_vs_nlp/J_over_floor/{m}" for m in METHODS],
+                                         iteration_series=[f"pso_vs_nlp/J_over_floor/{_slug(m)}"
+                                                           for m in METHODS],
                                          text=["table"])
     columns = ["median J / floor", "best J / floor", "success rate", "median rollouts",
                "median sensitivity rollouts", "median wall time (s)", "median |error| over parameters (%)"]
@@ -233,13 +253,22 @@ def _findings(summary, runs, floor, gaps, bounds, settings) -> list[str]:
     contradicted = [r["seed"] for r in runs["NLP"] if not r["validated"]]
     if contradicted:
         lines.append(f"NLP seeds whose smoothed fit the hybrid simulation contradicts: {contradicted}.")
+    pairs = list(zip(runs["NLP"], runs["NLP (IPOPT)"]))
+    lower = sum(b["cost"] < a["cost"] for a, b in pairs)
+    lines.append("Solvers, same starts and continuation (paired by seed): J / floor Levenberg-Marquardt vs IPOPT "
+                 "(Gauss-Newton Hessian): " + "; ".join(f"seed {a['seed']}: {a['cost_over_floor']:.3g} vs "
+                                                        f"{b['cost_over_floor']:.3g}" for a, b in pairs)
+                 + f". IPOPT lower on {lower} of {len(pairs)} seeds; median wall time "
+                 f"{summary['NLP']['median_wall_time']:.1f} s vs {summary['NLP (IPOPT)']['median_wall_time']:.1f} s, "
+                 f"median sensitivity rollouts {summary['NLP']['median_sensitivity_rollouts']:.0f} vs "
+                 f"{summary['NLP (IPOPT)']['median_sensitivity_rollouts']:.0f}.")
     return lines
 
 
 def _figure(context, runs, floor) -> None:
     """J / floor against wall time and against evaluations, and the parameter errors, per method."""
     fig, (ax_t, ax_e, ax_p) = plt.subplots(1, 3, figsize=(15, 4.2))
-    markers = dict(zip(METHODS, ("o", "s", "^")))
+    markers = dict(zip(METHODS, ("o", "s", "^", "D")))
     for method, rows in runs.items():
         ratio = [r["cost_over_floor"] for r in rows]
         ax_t.loglog([r["wall_time_s"] for r in rows], ratio, markers[method], label=method)
@@ -251,10 +280,10 @@ def _figure(context, runs, floor) -> None:
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
     names = list(runs["PSO"][0]["errors"])
-    width = 0.27
+    width = 0.8 / len(METHODS)
     for i, method in enumerate(METHODS):
         errors = [100 * np.median([abs(r["errors"][n]) for r in runs[method]]) for n in names]
-        ax_p.bar(np.arange(len(names)) + (i - 1) * width, errors, width, label=method)
+        ax_p.bar(np.arange(len(names)) + (i - (len(METHODS) - 1) / 2) * width, errors, width, label=method)
     ax_p.set_yscale("log")
     ax_p.set_xticks(np.arange(len(names)))
     ax_p.set_xticklabels(names, rotation=60, fontsize=8)

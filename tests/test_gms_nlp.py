@@ -77,12 +77,12 @@ def _ipopt_pieces(eps=0.03):
     solver = problem._ipopt_solver()
     z_true = problem.z(theta_of(TWO_BLOCKS))
     gauge = 1.0 + float(problem.theta(z_true)[problem.weights].sum())  # the gauge residual is not zero either
-    return problem, solver.get_function("nlp_f"), solver.get_function("nlp_grad_f"), solver.get_function("nlp_hess_l"), \
-        z_true, [eps, gauge, 1e6]
+    pieces = (solver.get_function(name) for name in ("nlp_f", "nlp_grad_f", "nlp_hess_l"))
+    return (problem, *pieces, z_true, [eps, gauge, 1e6])
 
 
 def test_ipopt_gradient_matches_central_differences_of_the_smoothed_cost():
-    problem, f, grad_f, _, z_true, par = _ipopt_pieces()
+    _, f, grad_f, _, z_true, par = _ipopt_pieces()
     z = z_true + 0.02 * np.random.default_rng(4).uniform(-1, 1, z_true.size)  # residuals far from zero
     cost, gradient = (np.asarray(a, dtype=float).ravel() for a in grad_f(z, par))
     assert cost[0] == pytest.approx(float(f(z, par)), rel=1e-12)

@@ -171,3 +171,134 @@ def test_every_lq_family_scheme_is_built_as_documented(controller):
     else:
         assert isinstance(scheme.force_law, LQForceLaw)
         np.testing.assert_allclose(scheme.force_law.k, robust_lq_gain(THESIS_CAR, THESIS_LQ).k)
+
+
+# ------------------------------------------------------------------------------------------ rollout cache
+_RECORDS = ("states", "seat_acceleration", "force_desired", "force_applied", "voltage", "xdot", "damper_states",
+            "damper_law_states", "force_law_states")
+
+
+def _assert_same_run(a, b):
+    for name in _RECORDS:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.diverged, a.message) == (b.diverged, b.message)
+
+
+def test_a_cached_second_call_equals_the_first_and_a_fresh_build(short_road):
+    from workbench.suspension import _LOOPS, clear_rollout_cache, loop_key
+
+    scheme = make_scheme("lq-inverse")
+    args = (THESIS_CAR, short_road, scheme.force_law, scheme.damper_law, scheme.damper)
+    clear_rollout_cache()
+    first = simulate_suspension(*args)
+    entry = _LOOPS[loop_key(THESIS_CAR, scheme.force_law, scheme.damper_law, scheme.damper, 1e-3, (),
+                            short_road.n_samples)]
+    again = make_scheme("lq-inverse")  # new, equal objects (as a study builds them per seed): same entry
+    second = simulate_suspension(THESIS_CAR, short_road, again.force_law, again.damper_law, again.damper)
+    assert len(_LOOPS) == 1 and next(iter(_LOOPS.values())) is entry
+    _assert_same_run(first, second)
+    # the records are views of per-call arrays: a later run does not overwrite an earlier one
+    third = simulate_suspension(THESIS_CAR, thesis_road(np.random.default_rng(12), SHORT), *args[2:])
+    assert not np.array_equal(third.seat_acceleration, first.seat_acceleration)
+    _assert_same_run(first, second)
+    clear_rollout_cache()
+    _assert_same_run(first, simulate_suspension(*args))
+
+
+def _fresh(*args, **kwargs):
+    from workbench.suspension import clear_rollout_cache
+
+    clear_rollout_cache()
+    return simulate_suspension(*args, **kwargs)
+
+
+def test_changing_a_setting_does_not_reuse_a_stale_rollout(short_road):
+    from workbench.controllers.mr_inverse import ForwardModelInverse, ForwardModelSettings
+
+    scheme = make_scheme("lq-forward")
+    base = simulate_suspension(THESIS_CAR, short_road, scheme.force_law, scheme.damper_law, scheme.damper)
+    variants = {
+        "law gain": (THESIS_CAR, scheme.force_law, ForwardModelInverse(ForwardModelSettings(gamma=80.0)), scheme.damper),
+        "car": (THESIS_CAR.scaled(Ms=1.2), scheme.force_law, scheme.damper_law, scheme.damper),
+        "damper": (THESIS_CAR, scheme.force_law, scheme.damper_law, LuGreDamper(params=_damper_with_sigma_0(0.8))),
+        "force law": (THESIS_CAR, LQForceLaw(k=tuple(1.1 * np.asarray(scheme.force_law.k))), scheme.damper_law,
+                      scheme.damper),
+    }
+    for what, (car, force_law, damper_law, damper) in variants.items():
+        simulate_suspension(THESIS_CAR, short_road, scheme.force_law, scheme.damper_law, scheme.damper)  # warm
+        cached = simulate_suspension(car, short_road, force_law, damper_law, damper)
+        assert not np.array_equal(cached.seat_acceleration, base.seat_acceleration), what
+        _assert_same_run(cached, _fresh(car, short_road, force_law, damper_law, damper))
+
+
+def _damper_with_sigma_0(factor):
+    from dataclasses import replace
+
+    from workbench.plants.mr_damper import THESIS_DAMPER
+
+    return replace(THESIS_DAMPER, sigma_0=factor * THESIS_DAMPER.sigma_0)
+
+
+class _PlainGain:
+    """A force law as a plain mutable class: ``F_A = c xdot`` (``c`` may be a float or a one-entry list)."""
+
+    n_states = 0
+
+    def __init__(self, c):
+        self.c = c
+
+    def initial_state(self):
+        return np.zeros(0)
+
+    def step(self, state, meas, h):
+        c = self.c[0] if isinstance(self.c, list) else self.c
+        return state, c * meas["xdot"]
+
+
+@pytest.mark.parametrize("container", [float, lambda c: [c]])
+def test_a_mutated_law_object_is_rebuilt(short_road, container):
+    # an attribute reassigned (float) or a list changed in place (uncacheable: built every call) between calls
+    law = _PlainGain(container(500.0))
+    runs = {}
+    for c in (500.0, 1500.0):
+        if isinstance(law.c, list):
+            law.c[0] = c
+        else:
+            law.c = c
+        runs[c] = simulate_suspension(THESIS_CAR, short_road, law)
+        xdot = runs[c].states[:, 1] - runs[c].states[:, 3]
+        np.testing.assert_allclose(runs[c].force_desired, c * xdot, rtol=1e-12, atol=1e-12)
+    assert not np.array_equal(runs[500.0].states, runs[1500.0].states)
+
+
+def test_loop_key_tells_settings_apart_exactly():
+    from workbench.suspension import loop_key
+
+    a = loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=10)
+    assert a == loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=10)
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0 + 1e-9), h=1e-3, n=10)
+    assert a != loop_key(THESIS_CAR, ConstantForce(1000.0), h=1e-3, n=10)  # same field value, other law
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=11)
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=5e-4, n=10)
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, noise_keys=("xdot",), n=10)
+    assert loop_key(THESIS_CAR, LinearDamperLaw(0.0)) != loop_key(THESIS_CAR, LinearDamperLaw(-0.0))
+    assert loop_key(THESIS_CAR, _PlainGain([1.0])) is None
+
+
+def test_the_disk_shortcut_finds_the_library_compiled_writes(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from workbench.compile import compiled, compiler
+    from workbench.suspension import ROLLOUT_FLAGS, _library_on_disk
+
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path))
+    if compiler() is None:
+        pytest.skip("no C compiler (or WORKBENCH_NO_COMPILE): nothing is compiled")
+    x = ca.SX.sym("x")
+    fun = ca.Function("suspension_rollout", [x], [2 * x + 1])
+    assert _library_on_disk(fun.name(), "probe") is None
+    loaded = compiled(fun, flags=ROLLOUT_FLAGS, key="probe")
+    libraries = list(tmp_path.glob("*.so"))
+    assert len(libraries) == 1 and _library_on_disk(fun.name(), "probe") == libraries[0]
+    assert _library_on_disk(fun.name(), "other key") is None
+    assert float(ca.external(fun.name(), str(libraries[0]))(3.0)) == float(loaded(3.0)) == 7.0

@@ -23,7 +23,11 @@ Why a discrete-time rollout: the damper's ``|xdot|``, the voltage saturation and
 and projections are not smooth, and the thesis' laws are sampled controllers; the car itself is linear
 and RK4 at 1 ms is accurate to < 1e-8 per step (module notes of the quarter car). The whole 50 s run
 (50000 samples) is one ``mapaccum`` of the one-sample Function, compiled to C with
-:func:`workbench.compile.compiled` (disk cache keyed by the one-sample Function and N).
+:func:`workbench.compile.compiled` (disk cache keyed by the one-sample Function and N). Within a process
+the loaded rollout is also kept by the loops' settings (:func:`loop_key`: types and field values of car,
+laws and damper, ``h``, noise inputs, N), so the repeated runs of a study (several road seeds, the same
+scheme) skip building the one-sample Function (10-20 ms); states and outputs are written by CasADi straight
+into the numpy arrays the run's records are views of.
 
 Step size ``h = 1`` ms (the thesis' sensors run at 1 kHz, section 4.9). The damper force is held over
 the sample, an explicit coupling whose stability needs ``h c / Mu < 2`` for the damper's viscous part
@@ -36,13 +40,18 @@ case to 1 %), far below the 10-20 % road-to-road spread.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from workbench.compile import compiled, evaluate
+from workbench.compile import cache_dir, compiled, compiler
 from workbench.errors import InputError, require_positive
 from workbench.iso2631 import rms, weighted_rms
 from workbench.plants.quarter_car import QuarterCarParameters, quarter_car_step, seat_acceleration
@@ -121,6 +130,13 @@ class SuspensionRun:
                 "diverged": self.diverged, "message": self.message}
 
 
+def _check_loops(damper_law, damper) -> None:
+    if damper is not None and damper_law is None:
+        raise InputError("simulate_suspension: a damper needs a damper_law (e.g. PassiveVoltage) to set its voltage")
+    if damper is None and damper_law is not None:
+        raise InputError("simulate_suspension: a damper_law without a damper: pass the damper it drives")
+
+
 def _column(value, n: int, who: str):
     """A CasADi column of ``n`` entries from a law's returned state (SX, list, tuple or array)."""
     if isinstance(value, (ca.SX, ca.MX, ca.DM)):
@@ -162,10 +178,7 @@ def one_sample_function(car: QuarterCarParameters, force_law, damper_law=None, d
         ``S = [car (4), damper, damper law, force law, zs''_prev, F_prev]``, ``U = [zr', noise...]``;
         ``Y = [zs'', F_A, F, v, xdot]``.
     """
-    if damper is not None and damper_law is None:
-        raise InputError("simulate_suspension: a damper needs a damper_law (e.g. PassiveVoltage) to set its voltage")
-    if damper is None and damper_law is not None:
-        raise InputError("simulate_suspension: a damper_law without a damper: pass the damper it drives")
+    _check_loops(damper_law, damper)
     nd, nl, nf = _n_states(damper), _n_states(damper_law), _n_states(force_law)
     n_s = 4 + nd + nl + nf + 2
     S = ca.SX.sym("S", n_s)
@@ -200,11 +213,43 @@ def one_sample_function(car: QuarterCarParameters, force_law, damper_law=None, d
     return ca.Function("suspension_step", [S, U], [S_next, Y], ["S", "U"], ["S_next", "Y"])
 
 
+ROLLOUT_FLAGS = ("-O2", "-fno-semantic-interposition", "-ffp-contract=off")
+"""gcc flags of the rollout library. ``-fno-semantic-interposition`` lets gcc inline CasADi's helper functions
+(``casadi_sq``, ``casadi_fabs`` ... are global symbols of the shared library, called through the PLT otherwise):
+-10 % kernel time (``lq-inverse`` 49 -> 45 ms, ``lq-forward`` 13 -> 12 ms), bit-identical results.
+``-ffp-contract=off`` keeps every multiply and add rounded separately where the target has FMA, so the
+inlining cannot change a result there either."""
+
+
+def _library_on_disk(name: str, key: str, flags: tuple[str, ...] = ROLLOUT_FLAGS) -> Path | None:
+    """The library :func:`workbench.compile.compiled` keeps for ``(name, key, flags)``, if it is on disk.
+
+    Mirrors ``compiled``'s file name so that a rollout already compiled is loaded without first building its
+    ``mapaccum`` (0.2-0.7 s for 50000 samples, all of it wasted when the library exists). Should ``compiled``
+    name its files differently one day this finds nothing and the ordinary path runs (slower, same result);
+    ``tests/test_suspension.py`` checks that the two agree.
+    """
+    cc = compiler()
+    if cc is None:
+        return None
+    digest = hashlib.sha256(f"{name}|{key}".encode() + ca.__version__.encode()
+                            + " ".join((cc, *flags)).encode()).hexdigest()[:24]
+    library = cache_dir() / f"{name}_{digest}.so"
+    return library if library.exists() else None
+
+
 @lru_cache(maxsize=32)
 def _rollout(step_serialized: str, n: int) -> ca.Function:
+    key = f"{step_serialized}|n={n}"
+    library = _library_on_disk("suspension_rollout", key)
+    if library is not None:
+        try:
+            return ca.external("suspension_rollout", str(library))
+        except RuntimeError:  # unreadable file: let compiled() deal with it
+            pass
     step = ca.Function.deserialize(step_serialized)
     rollout = step.mapaccum("suspension_rollout", n)
-    return compiled(rollout, key=f"{step_serialized}|n={n}")
+    return compiled(rollout, flags=ROLLOUT_FLAGS, key=key)
 
 
 def rollout_function(step: ca.Function, n: int) -> ca.Function:
@@ -213,6 +258,115 @@ def rollout_function(step: ca.Function, n: int) -> ca.Function:
     ``S[:, k]`` is the state *after* sample ``k``; kept per process and on disk by the step's serialisation.
     """
     return _rollout(step.serialize(), int(n))
+
+
+# ------------------------------------------------------------------------------------------ per-process cache
+class _Uncacheable(Exception):
+    """A loop object whose settings cannot be turned into a value key (mutable or unknown contents)."""
+
+
+def _value_key(value):
+    """A hashable key equal for equal settings and different for different ones (exact floats, types)."""
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, (int, np.integer)):
+        return ("i", int(value))
+    if isinstance(value, (float, np.floating)):
+        return ("f", float(value).hex())  # -0.0 != 0.0; NaN equals NaN
+    if isinstance(value, tuple):
+        return ("t", *(_value_key(v) for v in value))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type) and value.__dataclass_params__.frozen:
+        return (type(value), *((f.name, _value_key(getattr(value, f.name))) for f in dataclasses.fields(value)))
+    raise _Uncacheable(type(value).__name__)
+
+
+def _object_key(obj):
+    """Key of a car, law or damper: its type and every setting it holds (frozen fields or instance attributes)."""
+    if obj is None or (dataclasses.is_dataclass(obj) and obj.__dataclass_params__.frozen):
+        return _value_key(obj)
+    try:
+        attributes = vars(obj)
+    except TypeError:  # __slots__ or a builtin: contents unknown
+        raise _Uncacheable(type(obj).__name__) from None
+    return (type(obj), *sorted((name, _value_key(value)) for name, value in attributes.items()))
+
+
+def loop_key(car, force_law, damper_law=None, damper=None, h: float = 1e-3, noise_keys: tuple[str, ...] = (),
+             n: int = 0):
+    """Key of the compiled rollout of a closed loop, or None when a part's settings are not plain values.
+
+    Two loops have the same key exactly when their parts have the same types and the same settings (floats
+    compared bit for bit), so a key can stand for the rollout :func:`one_sample_function` would build. Parts
+    are read through their dataclass fields (frozen dataclasses) or instance attributes; any other content
+    (lists, arrays, mutable objects) makes the loop uncacheable (None). Class attributes and the laws' module
+    constants (e.g. ``mr_inverse.NEWTON_ITERATIONS``) are assumed fixed for the process, as the laws' own
+    caches assume.
+    """
+    try:
+        return (_object_key(car), _object_key(force_law), _object_key(damper_law), _object_key(damper),
+                float(h).hex(), tuple(noise_keys), int(n))
+    except _Uncacheable:
+        return None
+
+
+_LOOPS: OrderedDict = OrderedDict()
+_LOOPS_MAX = 32
+_BUFFER_LOCK = threading.Lock()  # a cached rollout's buffer is shared: one evaluation at a time
+
+
+def _cached_rollout(key, build):
+    """``(rollout, buffer, trigger)`` for ``key`` (None: not cached), building it with ``build()`` on a miss.
+
+    ``buffer``/``trigger`` are the rollout's ``Function.buffer()`` (zero-copy numpy inputs and outputs);
+    building a step Function costs 10-20 ms, a buffer ~0.5 ms, so repeated runs (several road seeds, the
+    same scheme) pay neither.
+    """
+    entry = _LOOPS.get(key) if key is not None else None
+    if entry is None:
+        fun = build()
+        dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and all(
+            fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
+        entry = (fun, *fun.buffer()) if dense else (fun, None, None)
+        if key is not None:
+            _LOOPS[key] = entry
+            if len(_LOOPS) > _LOOPS_MAX:
+                _LOOPS.popitem(last=False)
+    else:
+        _LOOPS.move_to_end(key)
+    return entry
+
+
+def clear_rollout_cache() -> None:
+    """Forget the rollouts kept in this process (the compiled libraries stay on disk)."""
+    _LOOPS.clear()
+    _rollout.cache_clear()
+
+
+def _run_rollout(entry, s0: np.ndarray, U: np.ndarray):
+    """Evaluate the rollout; returns the states at ``t_0 .. t_N`` as rows ``(N + 1, nS)`` and ``Y`` as ``(N, nY)``.
+
+    CasADi writes ``S`` (``nS x N``, column-major: one sample's state after another) straight after ``s0``
+    in one buffer, so the states *at* ``t_k`` are a view, not a copy.
+    """
+    fun, buffer, trigger = entry
+    n_s, n = s0.size, U.shape[1]
+    n_y = fun.size1_out(1)
+    states = np.empty((n + 1, n_s))
+    states[0] = s0
+    outputs = np.empty((n, n_y))
+    if buffer is None:  # sparse inputs or outputs: the ordinary call
+        S, Y = (np.array(v, dtype=float) for v in fun(s0, U))
+        states[1:], outputs[:] = S.T, Y.T
+        return states, outputs
+    s0 = np.ascontiguousarray(s0, dtype=float)
+    u = np.ascontiguousarray(U.T, dtype=float)  # rows: samples (column-major U)
+    with _BUFFER_LOCK:
+        buffer.set_arg(0, memoryview(s0))
+        buffer.set_arg(1, memoryview(u.reshape(-1)))
+        buffer.set_res(0, memoryview(states[1:].reshape(-1)))  # C-contiguous rows: reshape is a view
+        buffer.set_res(1, memoryview(outputs.reshape(-1)))
+        trigger()
+    return states, outputs
 
 
 def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper_law=None, damper=None,
@@ -248,6 +402,13 @@ def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper
     InputError
         A road sampled at another step, a damper without damper law (or the reverse), noise of the
         wrong length or for an unknown measurement.
+
+    Notes
+    -----
+    The loaded rollout is kept per process by :func:`loop_key` (the parts' types and settings, ``h``, the
+    noise inputs and N): a second call with equal settings, e.g. on another road seed, costs the compiled
+    kernel plus ~2 ms (``benchmarks/bench_suspension.py``). Every call returns fresh arrays.
+    :func:`clear_rollout_cache` forgets the loaded rollouts.
     """
     if not isinstance(car, QuarterCarParameters):
         raise InputError(f"simulate_suspension: car must be QuarterCarParameters, got {type(car).__name__}")
@@ -266,14 +427,18 @@ def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper
             raise InputError(f"noise[{key!r}]: expected {n} finite samples, got shape {values.shape}")
         noise[key] = values
     keys = tuple(sorted(noise))
-    step = one_sample_function(car, force_law, damper_law, damper, h, keys)
+    _check_loops(damper_law, damper)
+    entry = _cached_rollout(loop_key(car, force_law, damper_law, damper, h, keys, n),
+                            lambda: rollout_function(one_sample_function(car, force_law, damper_law, damper, h, keys), n))
     nd, nl, nf = _n_states(damper), _n_states(damper_law), _n_states(force_law)
     s0 = np.concatenate([np.zeros(4),
                          _initial(damper, nd), _initial(damper_law, nl), _initial(force_law, nf), [0.0, 0.0]])
-    U = np.vstack([road.zr_dot] + [noise[k] for k in keys])
-    S, Y = evaluate(rollout_function(step, n), s0, U)
-    states_all = np.hstack([s0[:, None], S[:, :-1]]).T  # state at t_k, before sample k
-    Y = Y.T
+    if s0.size != entry[0].size1_in(0):  # guards the raw buffers below
+        raise InputError(f"simulate_suspension: the loops' states have {s0.size} entries, the rollout expects "
+                         f"{entry[0].size1_in(0)}")
+    U = road.zr_dot[None, :] if not keys else np.vstack([road.zr_dot] + [noise[k] for k in keys])
+    states, Y = _run_rollout(entry, s0, U)
+    states_all = states[:n]  # state at t_k, before sample k (a view)
     # views into two private arrays: no copies of the 50000-sample records
     run_values = dict(
         t=road.t, states=states_all[:, :4], seat_acceleration=Y[:, 0],
@@ -282,7 +447,8 @@ def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper
         voltage=(Y[:, 3] if damper is not None else np.full(n, np.nan)),
         damper_states=states_all[:, 4:4 + nd], damper_law_states=states_all[:, 4 + nd:4 + nd + nl],
         force_law_states=states_all[:, 4 + nd + nl:4 + nd + nl + nf])
-    diverged, message = _divergence(run_values, h)
+    # the fast check sums the contiguous state block (its two last columns repeat Y's acceleration and force)
+    diverged, message = _divergence(run_values, h, blocks=(states_all, Y[:, :3]))
     return SuspensionRun(**run_values, road=road, h=h, diverged=diverged, message=message)
 
 
@@ -295,10 +461,22 @@ def _initial(obj, n: int) -> np.ndarray:
     return state
 
 
-def _divergence(values: dict, h: float) -> tuple[bool, str]:
-    finite = np.isfinite(np.column_stack([values["states"], values["seat_acceleration"], values["force_desired"],
-                                          values["force_applied"], values["damper_states"],
-                                          values["damper_law_states"], values["force_law_states"]])).all(axis=1)
+def _divergence(values: dict, h: float, blocks=None) -> tuple[bool, str]:
+    """First sample with a non-finite value or a value beyond :data:`DIVERGENCE_LIMITS`.
+
+    ``blocks``: optional contiguous arrays holding (at least) every checked value, for the fast path.
+    """
+    checked = [values[k] for k in ("states", "seat_acceleration", "force_desired", "force_applied", "damper_states",
+                                   "damper_law_states", "force_law_states")]
+    # fast path: a finite sum means every entry is finite (an inf or NaN makes the sum inf or NaN; an overflowing
+    # sum of finite values only sends us to the exact check below); NaN fails the comparisons
+    with np.errstate(over="ignore", invalid="ignore"):
+        fine = (all(np.isfinite(np.sum(a)) for a in (checked if blocks is None else blocks))
+                and np.max(np.abs(values["deflection"]), initial=0.0) <= DIVERGENCE_LIMITS["deflection"]
+                and np.max(np.abs(values["force_applied"]), initial=0.0) <= DIVERGENCE_LIMITS["force_applied"])
+    if fine:
+        return False, ""
+    finite = np.isfinite(np.column_stack(checked)).all(axis=1)
     bad = (~finite | (np.abs(values["deflection"]) > DIVERGENCE_LIMITS["deflection"])
            | (np.abs(values["force_applied"]) > DIVERGENCE_LIMITS["force_applied"]))
     if not bad.any():
