@@ -69,6 +69,8 @@ def test_record_that_never_reverses_or_lacks_v(tmp_path, capsys):
     ("gms", ["--initial", "J1=1"], "--initial applies to 'identify torsional' only"),
     ("stribeck", ["--blocks", "3"], "--blocks applies to 'identify gms' only"),
     ("torsional", ["--mass", "2"], "--mass applies to 'identify gms' only"),
+    ("stribeck", ["--solver", "ipopt"], "--solver applies to 'identify gms' only"),
+    ("torsional", ["--method", "nlp"], "--method applies to 'identify gms' only"),
 ])
 def test_flags_of_another_plant_are_rejected(record, tmp_path, plant, flags, fragment, capsys):
     out = tmp_path / "x.json"

@@ -359,6 +359,7 @@ _IDENTIFY_FLAGS = {
     "--max-nfev": ("torsional", lambda a: a.max_nfev != 200),
     "--order": ("stribeck", lambda a: a.order is not None), "--range": ("stribeck", lambda a: a.v_range is not None),
     "--blocks": ("gms", lambda a: a.blocks is not None), "--mass": ("gms", lambda a: a.mass is not None),
+    "--method": ("gms", lambda a: a.method != "pso"), "--solver": ("gms", lambda a: a.solver is not None),
 }
 
 
