@@ -24,6 +24,10 @@ the noise floor is at most ``1 + c sqrt(2 / N)`` (``N`` samples): ``sqrt(2 / N)`
 standard deviation of a mean of ``N`` squared Gaussian noise samples, so ``c = 3`` is a 3-sigma band of
 the floor itself. The chosen count is the smallest one at the floor; four is a *clear* choice when 1-3
 blocks are above the band and 4-6 inside it.
+
+``workbench reproduce gms-block-count`` runs :class:`GMSBlockCountSettings` (1.5 s record, one swarm and
+two NLP seeds per block count, ~75 s); :data:`THOROUGH` (2 s, the ``pso-vs-nlp`` NLP budget, five seeds,
+~190 s) is run from Python.
 """
 
 from __future__ import annotations
@@ -95,7 +99,8 @@ class GMSBlockCountSettings:
         swarm results that study reports): can such a record tell the block counts apart at all?
     random_force : GMSPSOSettings
         The random-force generator's settings (``gms-pso``'s), with the stick-slip record's length so that
-        both records have the same number of samples and hence the same floor band.
+        both records have the same number of samples and hence the same floor band; only its force fields
+        (``duration``, ``Ts``, ``hold_time``, ``large_force``, ``small_force``) are used.
     """
 
     duration: float = 1.5
@@ -136,6 +141,11 @@ QUICK = GMSBlockCountSettings(duration=1.0, block_counts=(3, 4, 5), seeds=1,
                               nested=NLPSettings(schedule=(0.01,), starts=1, screening=0, max_nfev=5),
                               reference=NLPSettings(schedule=(0.01,), starts=1, screening=0, max_nfev=5),
                               random_force=GMSPSOSettings(duration=1.0))
+
+THOROUGH = GMSBlockCountSettings(duration=2.0, seeds=5, nlp=NLPSettings(),
+                                 random_force=GMSPSOSettings(duration=2.0))
+"""The ``pso-vs-nlp`` record length and NLP budget (3 starts x 25 evaluations per stage) with 5 seeds:
+about five times the full study's budget, not run by ``workbench reproduce``."""
 
 
 def split_block(params: GMSParameters) -> GMSParameters:
@@ -233,7 +243,11 @@ def _hybrid_cost(params: GMSParameters, data: ExperimentData, mass: float, subst
 
 
 def _seeded(data, mass, params, settings, substeps, rng):
-    """NLP from one given model; the start counts (it is already a model of that block count)."""
+    """NLP from one given model; the start counts (it is already a model of that block count).
+
+    A start outside the search box (a split block with ``k_i / 2 < 1e3`` N/m or ``alpha_i / 2 < 0.05``) is
+    clipped into it by the NLP; the start itself is still scored and kept if the NLP does not beat it.
+    """
     start_cost = _hybrid_cost(params, data, mass, substeps)
     fit = identify_gms_nlp(data, mass, params.n_blocks, rng, settings, substeps, initial=theta_of(params)[None, :])
     if fit.cost < start_cost:
@@ -261,6 +275,11 @@ def _search(context, settings, data, floor, record: str, seeds: int, methods) ->
             if "NLP" in methods:
                 fit = identify_gms_nlp(data, settings.mass, b, context.rng(3, seed, b), settings.nlp, settings.substeps)
                 found["NLP"] = (fit.params, fit.cost, fit.nfev + fit.screened, fit.njev, fit.wall_time)
+                for i, start in enumerate(fit.starts):
+                    context.recording.log_series(
+                        f"gms_block_count/{_slug(record)}/nlp_stages/blocks_{b}/seed_{seed}/start_{i}",
+                        np.arange(len(start.stage_hybrid_costs)), np.asarray(start.stage_hybrid_costs) / floor,
+                        names=["hybrid J / floor at the end of each continuation stage"], timeline="iteration")
             if "nested NLP" in methods:
                 candidates = [found[m] for m in ("PSO", "NLP") if m in found]
                 if previous is not None:
@@ -293,9 +312,16 @@ def _search(context, settings, data, floor, record: str, seeds: int, methods) ->
     return {"runs": runs, "models": models}
 
 
-def run(context: StudyContext) -> dict:
-    """Best J / floor per block count and method on the stick-slip (and random-force) record; the decision."""
-    settings = QUICK if context.quick else GMSBlockCountSettings()
+def run(context: StudyContext, settings: GMSBlockCountSettings | None = None) -> dict:
+    """Best J / floor per block count and method on the stick-slip (and random-force) record; the decision.
+
+    ``settings`` defaults to :data:`QUICK` or the full settings (``context.quick``); pass e.g.
+    :data:`THOROUGH` from Python (``run_study(..., run=functools.partial(run, settings=THOROUGH))``).
+    """
+    if settings is None:
+        settings = QUICK if context.quick else GMSBlockCountSettings()
+    if not isinstance(settings, GMSBlockCountSettings):
+        raise InputError(f"settings: expected GMSBlockCountSettings, got {type(settings).__name__}")
     records = {"stick-slip": (settings.seeds, METHODS)}
     if settings.random_record:
         records["random force"] = (1, ("truth-seeded",))
@@ -311,16 +337,17 @@ def run(context: StudyContext) -> dict:
         out[record] = {"floor": floor, "n_samples": data.n_samples, "band_upper": upper, "best_ratio": best,
                        "decisions": decisions, "stick_fraction": stick,
                        "runs": found["runs"], "data": data, "truth": truth, "models": found["models"]}
+        prefix = f"gms_block_count/{_slug(record)}"
         for m in methods:
             for b, ratio in best[m].items():
-                context.recording.log_iteration(f"gms_block_count/{_slug(record)}/J_over_floor_by_blocks/{_slug(m)}", b, ratio)
+                context.recording.log_iteration(f"{prefix}/J_over_floor_by_blocks/{_slug(m)}", b, ratio)
         chosen_params = {m: found["models"][m].get(THESIS_CHOICE) for m in methods}
         columns = [truth.v] + [simulate_gms_mass(p[0], settings.mass, data.u, data.Ts, settings.substeps).v
                                for p in chosen_params.values() if p is not None]
         names = ["true v (m/s)"] + [f"4-block {m} model v (m/s)" for m, p in chosen_params.items() if p is not None]
-        context.recording.log_series(f"gms_block_count/{_slug(record)}/velocity", truth.t, np.column_stack(columns), names=names)
-        context.recording.log_series(f"gms_block_count/{_slug(record)}/measured_v", truth.t, data.y, names=["measured v (m/s)"])
-        context.recording.log_series(f"gms_block_count/{_slug(record)}/force", truth.t, data.u, names=["force u (N)"])
+        context.recording.log_series(f"{prefix}/velocity", truth.t, np.column_stack(columns), names=names)
+        context.recording.log_series(f"{prefix}/measured_v", truth.t, data.y, names=["measured v (m/s)"])
+        context.recording.log_series(f"{prefix}/force", truth.t, data.u, names=["force u (N)"])
     _figure(context, settings, out)
     main = out["stick-slip"]
     findings = _findings(settings, out)
@@ -353,7 +380,8 @@ def run(context: StudyContext) -> dict:
                             lowest is not None and lowest <= rf["band_upper"]))
     context.recording.set_default_layout(
         time_series=[f"gms_block_count/{_slug(r)}/{e}" for r in out for e in ("velocity", "measured_v", "force")],
-        iteration_series=[f"gms_block_count/{_slug(r)}/J_over_floor_by_blocks/{_slug(m)}" for r in out for m in out[r]["best_ratio"]],
+        iteration_series=[f"gms_block_count/{_slug(r)}/J_over_floor_by_blocks/{_slug(m)}"
+                          for r in out for m in out[r]["best_ratio"]],
         text=["table"])
     fig_5_9a = {f"{b} block(s)": {"PSO best J": cell(None, main["best_ratio"]["PSO"].get(b) * main["floor"]
                                                       if b in main["best_ratio"]["PSO"] else None)}
@@ -387,7 +415,7 @@ def _findings(settings, out) -> list[str]:
     for record, res in out.items():
         fmt = lambda r: "-" if r is None else f"{r:.3g}"  # noqa: E731
         lines.append(
-            f"{record} record ({res['n_samples']} samples, the mass sticks {100 * res['stick_fraction']:.0f} % of the "
+            f"{record} record ({res['n_samples']} samples, the mass sticks {100 * res['stick_fraction']:.1f} % of the "
             f"time; noise floor {res['floor']:.3e} (m/s)^2, band J / floor <= {res['band_upper']:.4f}): best J / floor "
             "per block count " + "; ".join(
                 f"{m} " + ", ".join(f"{b}: {fmt(res['best_ratio'][m].get(b))}" for b in settings.block_counts)
@@ -400,8 +428,8 @@ def _findings(settings, out) -> list[str]:
     below = [b for b in settings.block_counts if b < THESIS_CHOICE]
     lowest_below = min((min(ratios[m][b] for m in METHODS) for b in below), default=None)
     lines.append(
-        f"Thesis' swarm ({settings.swarm.particles} x {settings.swarm.iterations}, {settings.swarm_seeds} seed(s)): best J / "
-        "floor " + ", ".join(f"{b}: {r:.3g}" for b, r in ratios["PSO"].items())
+        f"Thesis' swarm ({settings.swarm.particles} x {settings.swarm.iterations}, {settings.swarm_seeds} seed(s)): "
+        "best J / floor " + ", ".join(f"{b}: {r:.3g}" for b, r in ratios["PSO"].items())
         + (". Four blocks is a clear choice." if pso["four_clear"] else
            f". No block count is a clear choice: the smallest inside the band is {pso['chosen'] or 'none'}; the "
            f"thesis-like rule (smallest within 5 % of the best) picks {pso['chosen_5pct']}, a ranking of search "
@@ -416,12 +444,14 @@ def _findings(settings, out) -> list[str]:
     if lowest_below is not None:
         lines.append(
             f"Model class: the lowest J / floor any method found with fewer than 4 blocks is {lowest_below:.3g} "
-            f"({'above' if lowest_below > main['band_upper'] else 'inside'} the band, {main['band_upper']:.4f}); with 4 "
-            "or more blocks the true model itself is in the class (J / floor 1, the truth-seeded column). A search "
-            "that stops short bounds the best J of a block count from above only, so "
+            f"({'above' if lowest_below > main['band_upper'] else 'inside'} the band, {main['band_upper']:.4f}); "
+            "with 4 or more blocks the true model itself is in the class (J / floor 1, the truth-seeded column). "
+            "A search that stops short bounds the best J of a block count from above only, so "
             f"{lowest_below:.3g} is what 1-3 blocks reached here, not what they cannot beat. "
             f"The 4-block searches reached {ratios['nested NLP'].get(THESIS_CHOICE, float('nan')):.3g} at best: "
             + ("the block counts are told apart by the searches." if nested["four_clear"] else
+               "a model with fewer than 4 blocks fits this record to the noise floor, so four cannot be a clear "
+               "choice on it, whatever the search." if lowest_below <= main["band_upper"] else
                "the searches' shortfall at 4 blocks is as large as the gap to 1-3 blocks, so the ranking is set by "
                "the search, and four cannot be read off these costs.")
             + " Truth-seeded values below 4 blocks (merged true blocks, then the NLP) are upper bounds too: "
@@ -430,8 +460,8 @@ def _findings(settings, out) -> list[str]:
         rf = out["random force"]
         r = rf["best_ratio"]["truth-seeded"]
         lines.append(
-            f"Input design: on a random-force record drawn as in gms-pso, of the same length ({rf['n_samples']} samples; "
-            f"the mass sticks {100 * rf['stick_fraction']:.0f} % of the time, against "
+            "Input design: on a random-force record drawn as in gms-pso, of the same length "
+            f"({rf['n_samples']} samples; the mass sticks {100 * rf['stick_fraction']:.1f} % of the time, against "
             f"{100 * main['stick_fraction']:.0f} % on the stick-slip record), the truth-seeded NLP reaches J / floor "
             + ", ".join(f"{b}: {v:.3g}" for b, v in r.items()) + f" (band {rf['band_upper']:.4f})"
             + (": a model with fewer than 4 blocks fits this record to the noise, so no search budget can make four a "

@@ -31,6 +31,8 @@ def _force():
 def test_split_block_is_the_same_hybrid_model():
     u = _force()
     reference = simulate_gms_mass(THESIS_GMS, 1.0, u, 1e-3)
+    assert split_block(THESIS_GMS).alpha == (0.125, 0.125, 0.25, 0.25, 0.25)
+    assert split_block(THESIS_GMS).k == (5e3, 5e3, 7e3, 5e3, 3e3)
     for blocks in (5, 6):
         split = truth_with_blocks(THESIS_GMS, blocks)
         assert split.n_blocks == blocks and sum(split.alpha) == pytest.approx(1.0)
@@ -144,4 +146,5 @@ def test_table_figure_and_recording(quick):
     assert summary["/gms_block_count/stick-slip/J_over_floor_by_blocks/PSO"] == len(QUICK.block_counts)
     assert summary["/gms_block_count/random_force/J_over_floor_by_blocks/truth-seeded"] == len(QUICK.block_counts)
     assert summary["/gms_block_count/stick-slip/pso_history/blocks_4/seed_0"] == QUICK.swarm.iterations + 1
+    assert summary["/gms_block_count/stick-slip/nlp_stages/blocks_4/seed_0/start_0"] == len(QUICK.nlp.schedule)
     assert summary["/gms_block_count/stick-slip/velocity"] > 0
