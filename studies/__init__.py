@@ -47,7 +47,7 @@ REGISTRY: dict[str, StudyInfo] = {
             name="pem",
             title="Open-loop prediction-error identification of the two-mass ECP 205 plant, repeated trials per inertia ratio",
             regenerates=("Table 3.1 'Open Loop'", "Table 3.2 'Open Loop'", "Fig 3.7", "Fig 3.8"),
-            runtime_full="~10 s",
+            runtime_full="~6 s",
             runtime_quick="~5 s",
             module="studies.pem",
         ),
@@ -56,7 +56,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Iterative feedback tuning of the two-mass motor: the thesis' CGT-based IFT, conventional IFT, "
                   "oracle and one-experiment tune-and-identify",
             regenerates=("Table 3.1", "Table 3.2", "Figs 3.9-3.22"),
-            runtime_full="~30 s",
+            runtime_full="~35 s",
             runtime_quick="~10 s",
             module="studies.ift",
         ),
@@ -65,7 +65,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Polynomial (linearly parameterised) Stribeck approximator by least squares, orders 1-10, with "
                   "shape-constrained and exponential NLP fits",
             regenerates=("Table 5.2 'LS/True'", "Fig 5.10"),
-            runtime_full="~5 s",
+            runtime_full="~3 s",
             runtime_quick="~3 s",
             module="studies.stribeck",
         ),
@@ -73,7 +73,7 @@ REGISTRY: dict[str, StudyInfo] = {
             name="gms-pso",
             title="Particle-swarm identification of the GMS friction model for 1 to 6 elementary blocks",
             regenerates=("Table 5.1", "Fig 5.8", "Fig 5.9"),
-            runtime_full="~40 s",
+            runtime_full="~30 s",
             runtime_quick="~5 s",
             module="studies.gms_pso",
         ),
@@ -82,7 +82,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Friction-model comparison: every property of Table 2.2 decided by a numerical experiment for the "
                   "static, Dahl, LuGre and GMS models",
             regenerates=("Table 2.2", "Fig 2.11"),
-            runtime_full="~6 s",
+            runtime_full="~3 s",
             runtime_quick="~5 s",
             module="studies.friction_models",
         ),
@@ -91,7 +91,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="LQ-based semi-active MR suspension: passive, robust LQ with dissipativity (active, + adaptive inverse "
                   "by forward / inverse modelling, clipped-optimal) on the thesis' 50 s road, ISO 2631-1 W_k",
             regenerates=("Table 4.1", "Figs 4.4-4.11"),
-            runtime_full="~30 s",
+            runtime_full="~6 s (~25 s the first time: gcc)",
             runtime_quick="~15 s",
             module="studies.suspension_lq",
         ),
@@ -100,7 +100,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Fully adaptive semi-active suspension: adaptive skyhook (active, and with the auxiliary error chi) "
                   "with adaptive inverse MR control by forward and inverse modelling; ISO 2631 W_k; robustness",
             regenerates=("Table 4.2", "Figs 4.14-4.19"),
-            runtime_full="~40 s",
+            runtime_full="~6 s (~25 s the first time: gcc)",
             runtime_quick="~15 s",
             module="studies.suspension_skyhook",
         ),
@@ -109,7 +109,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="GMS identification compared: particle swarm, multi-start smoothed NLP with exact sensitivities, "
                   "and PSO-seeded NLP, scored on the hybrid model over several seeds",
             regenerates=("Table 5.1 (PSO estimates beside NLP and PSO+NLP)",),
-            runtime_full="~70 s",
+            runtime_full="~85 s",
             runtime_quick="~10 s",
             module="studies.pso_vs_nlp",
         ),
@@ -118,7 +118,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="MR damper identification on simulated data: batch least squares with standard deviations, recursive "
                   "forward model with adaptive observer, 10-term polynomial inverse model",
             regenerates=("Table 4.3 (shape)", "Figs 4.20-4.24"),
-            runtime_full="~15 s",
+            runtime_full="~10 s",
             runtime_quick="~8 s",
             module="studies.mr_identification",
         ),
@@ -127,7 +127,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Adaptive GMS friction compensation (velocity and position) against PD and PID, with robustness "
                   "runs (6 blocks, LuGre, noise, no robustifying term)",
             regenerates=("Section 5.6.3 RMS errors", "Table 5.2 'Initial', 'Converged'", "Figs 5.11-5.16"),
-            runtime_full="~25 s",
+            runtime_full="~10 s (~40 s the first time: gcc)",
             runtime_quick="~10 s",
             module="studies.friction_control",
         ),
@@ -136,7 +136,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Choosing the number of GMS blocks from the best cost: thesis swarm, multi-start NLP and nested "
                   "NLP against the noise floor for 1 to 6 blocks, stick-slip and random-force records",
             regenerates=("Fig 5.9a (block-count choice)",),
-            runtime_full="~70 s",
+            runtime_full="~55 s",
             runtime_quick="~10 s",
             module="studies.gms_block_count",
         ),

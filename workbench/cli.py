@@ -76,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     ident.add_argument("--method", choices=["pso", "nlp", "pso+nlp"], default="pso",
                        help="gms: particle swarm (thesis 5.3), multi-start smoothed NLP with exact derivatives, or the "
                             "swarm polished by the NLP (default pso)")
-    ident.add_argument("--solver", choices=["lm", "ipopt"], help="gms, --method nlp or pso+nlp: box-projected "
-                       "Levenberg-Marquardt (default lm) or CasADi's IPOPT with the Gauss-Newton Hessian")
+    ident.add_argument("--solver", choices=["lm", "ipopt"], help="gms, --method nlp or pso+nlp: CasADi's IPOPT with "
+                       "the Gauss-Newton Hessian (default ipopt: the lower costs in benchmarks/bench_gms_nlp.py "
+                       "--solvers) or box-projected Levenberg-Marquardt (lm, about 3x faster)")
     ident.add_argument("--mass", type=_positive_float("--mass"), help="gms: the mass in kg (default 1)")
 
     tune = sub.add_parser("tune", help="tune a controller by iterative feedback tuning on a virtual rig")
@@ -163,7 +164,7 @@ def _identify_gms(args) -> int:
         raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
     if args.solver is not None and args.method == "pso":
         raise InputError("--solver applies to --method nlp or pso+nlp only (the particle swarm has no NLP solver)")
-    solver = args.solver or "lm"
+    solver = args.solver or "ipopt"
     data = load_csv(args.data, columns=("t", "u", "v"), min_samples=50)
     validate_friction_record(data)
     blocks = args.blocks or (1, 2, 3, 4, 5, 6)
