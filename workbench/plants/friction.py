@@ -428,11 +428,18 @@ def gms_friction_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Functi
     return ca.Function("gms_friction_step", [x0, v, p], [x_next, y], ["x", "u", "p"], ["x_next", "y"])
 
 
+ROLLOUT_FLAGS = ("-O3", "-fno-semantic-interposition")
+"""gcc flags of the friction rollouts: ``-fno-semantic-interposition`` lets gcc inline the one-sample
+step into the ``mapaccum`` loop; with ``-O3`` a GMS substep takes ~13 % less time than with ``-O2``
+(``benchmarks/bench_gms_swarm.py``). IEEE semantics are kept (no ``-ffast-math``), so the results are
+the same bits."""
+
+
 def _compiled_rollout(step: ca.Function, n_samples: int, name: str) -> ca.Function:
     n = _require_count("n_samples", n_samples)
     fun = discrete_rollout(step, n, name=name)
     one_sample = discrete_rollout(step, 1, name=name).serialize()
-    return compiled(fun, key=f"{one_sample}|n={n}")
+    return compiled(fun, flags=ROLLOUT_FLAGS, key=f"{one_sample}|n={n}")
 
 
 @lru_cache(maxsize=32)
