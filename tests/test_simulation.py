@@ -339,3 +339,17 @@ def test_compiled_and_virtual_machine_results_agree(monkeypatch, u2):
     for a, b in ((interpreted, compiled), (interpreted_rk4, compiled_rk4)):
         assert relative_max_error(a.y, b.y) <= 1e-12
         assert relative_max_error(a.x_final, b.x_final) <= 1e-12
+
+
+def test_chunked_rollout_equals_one_mapaccum(rng):
+    """Chaining compiled chunks gives the same records as one ``mapaccum`` over the whole record."""
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p", 2)
+    x_next = ca.vertcat(p[0] * x[0] + ca.sin(x[1]) * u, x[1] + p[1] * ca.fabs(u) - 0.1 * x[0])
+    step = ca.Function("test_step", [x, u, p], [x_next, x[0] * x[1]], ["x", "u", "p"], ["x_next", "y"])
+    u_rec = rng.standard_normal((1, 3 * 7))
+    args = (np.array([0.3, -0.2]), u_rec, np.array([0.9, 0.05]))
+    whole = [np.asarray(v) for v in simulation.discrete_rollout(step, u_rec.size)(*args)]
+    chained = [np.asarray(v) for v in simulation.chunked_rollout(step, 3, 7, name="test_chunks")(*args)]
+    assert [c.shape for c in chained] == [w.shape for w in whole]
+    for c, w in zip(chained, whole):
+        np.testing.assert_allclose(c, w, rtol=0, atol=1e-14)

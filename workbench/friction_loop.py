@@ -10,7 +10,7 @@ Both run at the plant's integration step ``h = Ts / substeps`` (default ``1e-4``
 the controller reads ``x`` and the (optionally noisy) velocity, computes ``u``, advances its
 estimates by ``h`` (forward Euler of the adaptive laws) and the plant advances by ``h`` with ``u``
 held. One *sample* of ``Ts`` (``substeps`` such steps) is one CasADi Function; :data:`CHUNK` samples
-of it under ``mapaccum`` are compiled to C once per loop kind (:func:`workbench.compile.compiled`,
+of it under ``mapaccum`` are compiled to C once per loop kind (:func:`workbench.simulation.chunked_rollout`,
 disk-cached), and a whole run is one MX Function chaining that chunk (:func:`loop_rollout`): one
 call, whatever its length, with no recompilation for a new duration. Records are kept at the samples ``t_k = k Ts``.
 
@@ -32,7 +32,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from workbench.compile import compiled, evaluate
+from workbench.compile import evaluate
 from workbench.controllers.friction_adaptive import (
     AdaptiveSettings,
     Estimates,
@@ -48,7 +48,7 @@ from workbench.controllers.friction_adaptive import (
 )
 from workbench.errors import InputError, require_positive
 from workbench.plants.friction import GMSParameters, LuGreParameters, gms_mass_step, lugre_mass_model
-from workbench.simulation import discrete_rollout, rk4_step
+from workbench.simulation import chunked_rollout, rk4_step
 from workbench.trajectories import Trajectory, check_trajectory
 
 OUTPUT_NAMES = ("x", "v", "v_meas", "u", "F_f", "F_hat", "F_ref", "lambda", "e", "e_1")
@@ -299,55 +299,23 @@ def loop_sample_function(plant_kind: str, n_plant_blocks: int, controller: str, 
 
 
 CHUNK = 1000
-"""Samples per compiled chunk: a run is ``ceil(T / CHUNK)`` chunks under an outer ``mapaccum``."""
-
-
-@lru_cache(maxsize=32)
-def loop_chunk(plant_kind: str, n_plant_blocks: int, controller: str, n_blocks: int, order: int, Ts: float,
-               substeps: int) -> ca.Function:
-    """:data:`CHUNK` samples of :func:`loop_sample_function` under ``mapaccum``, compiled to C once per loop kind.
-
-    Returns
-    -------
-    casadi.Function
-        ``(x0, u (4 substeps x CHUNK), p) -> (x_end, x_next (nx x CHUNK), y (10 x CHUNK))``.
-    """
-    step = loop_sample_function(plant_kind, n_plant_blocks, controller, n_blocks, order, Ts, substeps)
-    inner = discrete_rollout(step, CHUNK, name=step.name() + "_chunk_rollout")
-    x0 = ca.MX.sym("x0", step.size1_in(0))
-    u = ca.MX.sym("u", step.size1_in(1), CHUNK)
-    p = ca.MX.sym("p", step.size1_in(2))
-    x_next, y = inner(x0, u, p)
-    fun = ca.Function(step.name() + "_chunk", [x0, u, p], [x_next[:, -1], x_next, y],
-                      ["x0", "u", "p"], ["x_end", "x_next", "y"])
-    return compiled(fun, key=f"{step.serialize()}|chunk={CHUNK}")
+"""Samples per compiled chunk: a run is ``ceil(T / CHUNK)`` chained chunks (:func:`loop_rollout`)."""
 
 
 @lru_cache(maxsize=64)
 def loop_rollout(plant_kind: str, n_plant_blocks: int, controller: str, n_blocks: int, order: int, Ts: float,
                  substeps: int, n_chunks: int) -> ca.Function:
-    """A whole run: ``n_chunks`` calls of the compiled :func:`loop_chunk` chained in one MX Function (one call).
+    """A whole run: :func:`loop_sample_function` over ``n_chunks`` compiled chunks of :data:`CHUNK` samples.
 
-    The chain is what ``mapaccum`` over the chunk computes; it is written out because CasADi's
-    ``mapaccum`` over a compiled (external) Function takes seconds to construct beyond a few dozen
-    repetitions, against milliseconds for the chain.
+    The chunk is compiled to C once per loop kind (:func:`workbench.simulation.chunked_rollout`).
 
     Returns
     -------
     casadi.Function
         ``(x0, u (4 substeps x n_chunks CHUNK), p) -> (x_next (nx x n_chunks CHUNK), y (10 x n_chunks CHUNK))``.
     """
-    chunk = loop_chunk(plant_kind, n_plant_blocks, controller, n_blocks, order, Ts, substeps)
-    x0 = ca.MX.sym("x0", chunk.size1_in(0))
-    u = ca.MX.sym("u", chunk.size1_in(1), CHUNK * n_chunks)
-    p = ca.MX.sym("p", chunk.size1_in(2))
-    state, records, outputs = x0, [], []
-    for k in range(n_chunks):
-        state, x_next, y = chunk(state, u[:, k * CHUNK:(k + 1) * CHUNK], p)
-        records.append(x_next)
-        outputs.append(y)
-    return ca.Function(chunk.name() + "_rollout", [x0, u, p], [ca.horzcat(*records), ca.horzcat(*outputs)],
-                       ["x0", "u", "p"], ["x_next", "y"])
+    step = loop_sample_function(plant_kind, n_plant_blocks, controller, n_blocks, order, Ts, substeps)
+    return chunked_rollout(step, n_chunks, CHUNK, name=step.name())
 
 
 def _reference_rows(trajectory: Trajectory, substeps: int, noise: np.ndarray, n_padded: int) -> np.ndarray:

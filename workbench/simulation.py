@@ -254,3 +254,35 @@ def discrete_rollout(step: ca.Function, n_samples: int, name: str = "rollout") -
     outs = outs if isinstance(outs, (list, tuple)) else [outs]
     return ca.Function(name, [x0, u, p], list(outs), ["x0", "u", "p"],
                        [step.name_out(i) for i in range(step.n_out())])
+
+
+def chunked_rollout(step: ca.Function, n_chunks: int, chunk: int = 1000, name: str = "rollout") -> ca.Function:
+    """:func:`discrete_rollout` over ``n_chunks * chunk`` samples as a chain of one compiled chunk.
+
+    The chunk (``chunk`` samples under ``mapaccum``) is compiled to C once per ``step`` and ``chunk``
+    (disk-cached, so a new record length costs no compilation); the chain of ``n_chunks`` calls is
+    one MX Function. CasADi's ``mapaccum`` over a compiled (external) Function takes seconds to
+    construct beyond a few dozen repetitions, against milliseconds for the chain.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0, u (nu x n_chunks chunk), p) -> (x_next (nx x n_chunks chunk), ...)``, the outputs of
+        ``step`` concatenated over the samples, as in :func:`discrete_rollout`.
+    """
+    n_chunks, chunk = int(n_chunks), int(chunk)
+    inner = discrete_rollout(step, chunk, name=f"{name}_chunk_rollout")
+    x0 = ca.MX.sym("x0", step.size1_in(0))
+    u = ca.MX.sym("u", step.size1_in(1), chunk)
+    p = ca.MX.sym("p", step.size1_in(2))
+    outs = inner(x0, u, p)
+    outs = list(outs) if isinstance(outs, (list, tuple)) else [outs]
+    piece = compiled(ca.Function(f"{name}_chunk", [x0, u, p], [outs[0][:, -1], *outs]),
+                     key=f"chunked_rollout|{step.serialize()}|chunk={chunk}")
+    u_all = ca.MX.sym("u", step.size1_in(1), chunk * n_chunks)
+    state, pieces = x0, []
+    for k in range(n_chunks):
+        state, *records = piece(state, u_all[:, k * chunk:(k + 1) * chunk], p)
+        pieces.append(records)
+    return ca.Function(name, [x0, u_all, p], [ca.horzcat(*column) for column in zip(*pieces)],
+                       ["x0", "u", "p"], [step.name_out(i) for i in range(step.n_out())])

@@ -599,7 +599,7 @@ def estimated_friction(theta, v, h: float, n_blocks: int, order: int) -> dict:
     n_chunks = -(-v.size // ESTIMATE_CHUNK)
     fun = _estimated_friction_rollout(n_blocks, order, h, n_chunks)
     padded = np.concatenate([v, np.full(n_chunks * ESTIMATE_CHUNK - v.size, v[-1])])
-    out = evaluate(fun, np.zeros(3 * n_blocks + 1), padded.reshape(1, -1), theta)[0][:, :v.size]
+    out = evaluate(fun, np.zeros(3 * n_blocks + 1), padded.reshape(1, -1), theta)[1][:, :v.size]
     return {"F": out[0], "omega": out[1:1 + theta.size], "slipping": out[1 + theta.size:] > 0.5}
 
 
@@ -625,18 +625,7 @@ def _estimated_friction_step(n_blocks: int, order: int, h: float) -> ca.Function
 @lru_cache(maxsize=16)
 def _estimated_friction_rollout(n_blocks: int, order: int, h: float, n_chunks: int) -> ca.Function:
     """``n_chunks`` compiled chunks of :data:`ESTIMATE_CHUNK` samples, chained in one MX Function."""
-    from workbench.compile import compiled
+    from workbench.simulation import chunked_rollout
 
-    step = _estimated_friction_step(n_blocks, order, h)
-    x0 = ca.MX.sym("x0", step.size1_in(0))
-    v = ca.MX.sym("v", 1, ESTIMATE_CHUNK)
-    theta = ca.MX.sym("theta", step.size1_in(2))
-    states, out = step.mapaccum("estimated_friction_chunk", ESTIMATE_CHUNK)(x0, v, ca.repmat(theta, 1, ESTIMATE_CHUNK))
-    chunk = compiled(ca.Function("estimated_friction_chunk", [x0, v, theta], [states[:, -1], out]),
-                     key=f"{step.serialize()}|chunk={ESTIMATE_CHUNK}")
-    v_all = ca.MX.sym("v", 1, ESTIMATE_CHUNK * n_chunks)
-    state, outputs = x0, []
-    for k in range(n_chunks):
-        state, y = chunk(state, v_all[:, k * ESTIMATE_CHUNK:(k + 1) * ESTIMATE_CHUNK], theta)
-        outputs.append(y)
-    return ca.Function("estimated_friction", [x0, v_all, theta], [ca.horzcat(*outputs)])
+    return chunked_rollout(_estimated_friction_step(n_blocks, order, h), n_chunks, ESTIMATE_CHUNK,
+                           name="estimated_friction")
