@@ -78,7 +78,8 @@ from identification.gms import GMSFit, search_bounds, swarm_cost, to_params, val
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
 from workbench.experiment import ExperimentData
-from workbench.plants.friction import MAX_BLOCKS, GMSParameters, simulate_gms_mass
+from workbench.plants.friction import (GMSParameters, check_block_count, check_step_settings,
+                                      simulate_gms_mass)
 from workbench.plants.stribeck import stribeck
 
 V_EPS_SCALE = 1e-3
@@ -103,19 +104,6 @@ def _logistic(z):
     return 0.5 * (1 + ca.tanh(0.5 * z))
 
 
-def _check_blocks(n_blocks) -> int:
-    if isinstance(n_blocks, bool) or not isinstance(n_blocks, (int, np.integer)) or not 1 <= n_blocks <= MAX_BLOCKS:
-        raise InputError(f"n_blocks must be an integer in 1..{MAX_BLOCKS}, got {n_blocks!r}")
-    return int(n_blocks)
-
-
-def _check_steps(Ts, substeps) -> tuple[float, int]:
-    Ts = require_positive("Ts", Ts, "s")
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise InputError(f"substeps must be an integer >= 1, got {substeps!r}")
-    return Ts, int(substeps)
-
-
 @lru_cache(maxsize=32)
 def smooth_gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Function:
     """One sample of the mass (eq. 5.1) under *smoothed* GMS friction (eq. 5.2-5.4, module notes).
@@ -136,8 +124,8 @@ def smooth_gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Fun
         slip flag in [0, 1]), ``p = [m, C, F_S, F_C, V_S, sigma_S, alpha_1..N, k_1..N]`` (the hybrid
         model's vector), ``eps > 0`` the sharpness; ``y = [v, F_f]`` of the input state.
     """
-    n = _check_blocks(n_blocks)
-    Ts, substeps = _check_steps(Ts, substeps)
+    n = check_block_count(n_blocks)
+    Ts, substeps = check_step_settings(Ts, substeps)
     h = Ts / substeps
     x0 = ca.SX.sym("x", 2 + 2 * n)
     u = ca.SX.sym("u")
@@ -227,7 +215,7 @@ def smooth_velocity(n_blocks: int, Ts: float, n_samples: int, substeps: int = 10
         one-sample step is compiled once per block count and the record is a ``mapaccum`` over it (no
         compilation per record length); without, the whole rollout is compiled per record length.
     """
-    n = _check_blocks(n_blocks)
+    n = check_block_count(n_blocks)
     n_samples = int(n_samples)
     nx, n_p = 2 + 2 * n, 6 + 2 * n
     p = ca.MX.sym("p", n_p)
@@ -668,8 +656,8 @@ def _check_problem(data, mass, n_blocks, substeps, settings):
     if not isinstance(data, ExperimentData):
         raise InputError(f"data: expected ExperimentData, got {type(data).__name__}")
     mass = require_positive("mass", mass, "kg")
-    n_blocks = _check_blocks(n_blocks)
-    _check_steps(data.Ts, substeps)
+    n_blocks = check_block_count(n_blocks)
+    check_step_settings(data.Ts, substeps)
     validate_friction_record(data)
     if not isinstance(settings, NLPSettings):
         raise InputError(f"settings: expected NLPSettings, got {type(settings).__name__}")

@@ -344,7 +344,16 @@ def _total(forces):
     return total
 
 
-def _check_step_settings(Ts, substeps):
+def check_block_count(n_blocks) -> int:
+    """``n_blocks`` as an int in ``1..MAX_BLOCKS``, or an :class:`InputError` naming it."""
+    n = _require_count("n_blocks", n_blocks)
+    if n > MAX_BLOCKS:
+        raise InputError(f"n_blocks: the GMS model takes 1 to {MAX_BLOCKS} blocks, got {n}")
+    return n
+
+
+def check_step_settings(Ts, substeps) -> tuple[float, int]:
+    """``Ts > 0`` (s) and an integer ``substeps >= 1``, or an :class:`InputError` naming the bad one."""
     return require_positive("Ts", Ts, "s"), _require_count("substeps", substeps)
 
 
@@ -368,10 +377,8 @@ def gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Function:
         flags as floats), force ``u`` (N), ``p = [m, C, F_S, F_C, V_S, sigma_S, alpha_1..N, k_1..N]``;
         ``y = [v, F_f]`` of the *input* state (``F_f = sum F_i``, eq. 5.2).
     """
-    n = _require_count("n_blocks", n_blocks)
-    if n > MAX_BLOCKS:
-        raise InputError(f"n_blocks: the GMS model takes 1 to {MAX_BLOCKS} blocks, got {n}")
-    Ts, substeps = _check_step_settings(Ts, substeps)
+    n = check_block_count(n_blocks)
+    Ts, substeps = check_step_settings(Ts, substeps)
     h = Ts / substeps
     x0 = ca.SX.sym("x", 2 + 2 * n)
     u = ca.SX.sym("u")
@@ -408,10 +415,8 @@ def gms_friction_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Functi
         previous sample's velocity, detects zero crossings between samples), ``u = v`` (m/s),
         ``p`` the GMS vector, ``y = F_f = sum F_i`` of the input state (N).
     """
-    n = _require_count("n_blocks", n_blocks)
-    if n > MAX_BLOCKS:
-        raise InputError(f"n_blocks: the GMS model takes 1 to {MAX_BLOCKS} blocks, got {n}")
-    Ts, substeps = _check_step_settings(Ts, substeps)
+    n = check_block_count(n_blocks)
+    Ts, substeps = check_step_settings(Ts, substeps)
     h = Ts / substeps
     x0 = ca.SX.sym("x", 2 * n + 1)
     v = ca.SX.sym("u")
@@ -541,7 +546,7 @@ def simulate_gms_mass(params: GMSParameters, mass: float, u, Ts: float, substeps
         raise InputError(f"params: expected GMSParameters, got {type(params).__name__}")
     mass = require_positive("mass", mass, "kg")
     u = _signal("u", u)
-    Ts, substeps = _check_step_settings(Ts, substeps)
+    Ts, substeps = check_step_settings(Ts, substeps)
     n = params.n_blocks
     state0 = _initial_gms_state(x0, 2 + 2 * n, n, 2 + n)
     fun = gms_mass_rollout(n, Ts, u.size, substeps)
@@ -605,7 +610,7 @@ def gms_friction_response(params: GMSParameters, v_of_t, Ts: float, substeps: in
     if not isinstance(params, GMSParameters):
         raise InputError(f"params: expected GMSParameters, got {type(params).__name__}")
     v = _signal("v_of_t", v_of_t)
-    Ts, substeps = _check_step_settings(Ts, substeps)
+    Ts, substeps = check_step_settings(Ts, substeps)
     n = params.n_blocks
     forces = np.zeros(n) if F0 is None else np.asarray(F0, dtype=float).ravel()
     if forces.size != n or not np.all(np.isfinite(forces)):
@@ -859,7 +864,7 @@ def _continuous_mass(params, mass, u, Ts, substeps, x0) -> SimulationResult:
     """The mass of eq. 5.1 under LuGre or Dahl friction, fixed-step RK4, with the stability check."""
     _, mass_model, rate_per_speed = _continuous_models(params)
     mass = require_positive("mass", mass, "kg")
-    Ts, substeps = _check_step_settings(Ts, substeps)
+    Ts, substeps = check_step_settings(Ts, substeps)
     result = simulate(mass_model, np.concatenate([[mass], params.vector()]), _signal("u", u), Ts, x0=x0,
                       method="rk4", substeps=substeps)
     _check_rk4_stability(result, rate_per_speed, Ts / substeps)
