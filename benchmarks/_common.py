@@ -47,6 +47,24 @@ def parse_args(parser: argparse.ArgumentParser, argv=None) -> argparse.Namespace
     return args
 
 
+def add_cold_cache_option(parser: argparse.ArgumentParser, first: str) -> None:
+    """``--cold-cache``: time the first ``first`` with gcc (a fresh temporary ``WORKBENCH_CACHE``)."""
+    parser.add_argument("--cold-cache", action="store_true",
+                        help=f"use a fresh temporary WORKBENCH_CACHE, so the first {first} includes gcc")
+
+
+def use_cold_cache(args: argparse.Namespace, prefix: str):
+    """With ``--cold-cache``, point ``WORKBENCH_CACHE`` at a new temporary folder and return it (call
+    ``.cleanup()`` at exit); otherwise None. Call before the library is imported."""
+    if not args.cold_cache:
+        return None
+    import tempfile
+
+    folder = tempfile.TemporaryDirectory(prefix=prefix)
+    os.environ["WORKBENCH_CACHE"] = folder.name
+    return folder
+
+
 # --------------------------------------------------------------------------------------------
 # machine and cache
 # --------------------------------------------------------------------------------------------

@@ -44,10 +44,9 @@ Exit code 0 unless ``--strict`` is given and a target fails.
 
 from __future__ import annotations
 
-import os
 import sys
 
-from _common import make_parser, parse_args
+from _common import add_cold_cache_option, make_parser, parse_args, use_cold_cache
 
 _PARSER = make_parser(__doc__, quick_help="fewer repeats; B1 runs once (a smoke run, ~20 s)",
                       repeats_help="timed runs of our iteration and of each piece (default 31, quick 7)",
@@ -55,15 +54,9 @@ _PARSER = make_parser(__doc__, quick_help="fewer repeats; B1 runs once (a smoke 
 _PARSER.add_argument("--baseline-repeats", type=int, default=None, help="timed runs of each baseline (default 5, quick 1)")
 _PARSER.add_argument("--identify-repeats", type=int, default=None,
                      help="timed runs of the 'identify' pieces (default 7, quick 2)")
-_PARSER.add_argument("--cold-cache", action="store_true",
-                     help="use a fresh temporary WORKBENCH_CACHE, so the first iteration includes gcc")
+add_cold_cache_option(_PARSER, "iteration")
 ARGS = parse_args(_PARSER)  # sets the BLAS threads: before numpy is imported
-_TMP_CACHE = None
-if ARGS.cold_cache:
-    import tempfile
-
-    _TMP_CACHE = tempfile.TemporaryDirectory(prefix="bench_ift_cache_")
-    os.environ["WORKBENCH_CACHE"] = _TMP_CACHE.name
+_TMP_CACHE = use_cold_cache(ARGS, "bench_ift_cache_")
 
 import copy  # noqa: E402
 import datetime  # noqa: E402

@@ -41,24 +41,17 @@ Exit code 0 unless ``--strict`` is given and a target fails.
 
 from __future__ import annotations
 
-import os
 import sys
 
-from _common import make_parser, parse_args
+from _common import add_cold_cache_option, make_parser, parse_args, use_cold_cache
 
 _PARSER = make_parser(__doc__, quick_help="fewer repeats; B1 runs once (a smoke run, ~20 s)",
                       repeats_help="timed runs of pem (default 7, quick 3)",
                       seed_help="seed of the virtual rig (input and noise)")
 _PARSER.add_argument("--baseline-repeats", type=int, default=None, help="timed runs of each baseline (default 3, quick 1)")
-_PARSER.add_argument("--cold-cache", action="store_true",
-                     help="use a fresh temporary WORKBENCH_CACHE, so the first call includes gcc")
+add_cold_cache_option(_PARSER, "call")
 ARGS = parse_args(_PARSER)  # sets the BLAS threads: before numpy is imported
-_TMP_CACHE = None
-if ARGS.cold_cache:
-    import tempfile
-
-    _TMP_CACHE = tempfile.TemporaryDirectory(prefix="bench_pem_cache_")
-    os.environ["WORKBENCH_CACHE"] = _TMP_CACHE.name
+_TMP_CACHE = use_cold_cache(ARGS, "bench_pem_cache_")
 
 import datetime  # noqa: E402
 from unittest import mock  # noqa: E402
