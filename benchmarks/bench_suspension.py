@@ -70,6 +70,31 @@ def kernel_case(scheme, road):
     return buffer_kernel(fun, s0, road.zr_dot[None, :])
 
 
+def _phi1(sv):
+    """``(1 - e^-sv) / sv``, the exact-integration factor of the LuGre ``z`` step."""
+    return -math.expm1(-sv) / sv if sv > 1e-8 else 1.0 - 0.5 * sv
+
+
+def _damper_and_car(x, z, xdot, v, zr_dot, dp, matrices, h):
+    """One sample of the LuGre damper (4.5-4.6, ``z`` stepped exactly) and the car (RK4, ``F`` and
+    ``zr'`` held), as both baselines run it: ``(x_next, z_next, F, seat acceleration)``."""
+    A, b, e = matrices
+    zdot = xdot - dp.a_0 * abs(xdot) * z
+    F = dp.sigma_a * z + dp.sigma_0 * z * v + dp.sigma_1 * zdot + dp.sigma_2 * xdot + dp.sigma_b * xdot * v
+    sz = dp.a_0 * abs(xdot) * h
+    z_next = z * math.exp(-sz) + xdot * h * _phi1(sz)
+    acc = (-THESIS_CAR.Cs * xdot - THESIS_CAR.Ks * x[0] - F) / THESIS_CAR.Ms
+
+    def f(xv):
+        return A @ xv + b * F + e * zr_dot
+
+    k1 = f(x)
+    k2 = f(x + h / 2 * k1)
+    k3 = f(x + h / 2 * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), z_next, F, acc
+
+
 def numpy_loop_lq_forward(road, scheme):
     """The lq-forward closed loop, one sample at a time, in floats and numpy (the baseline)."""
     A, b, e = state_space(THESIS_CAR)
@@ -90,14 +115,8 @@ def numpy_loop_lq_forward(road, scheme):
     force_prev = 0.0
     acc = np.empty(road.n_samples)
 
-    def phi1(sv):
-        return -math.expm1(-sv) / sv if sv > 1e-8 else 1.0 - 0.5 * sv
-
-    def dphi1(sv):
+    def d_phi1(sv):
         return (math.exp(-sv) * (1 + sv) - 1) / sv ** 2 if sv > 1e-8 else -0.5
-
-    def f(xv, F, zr):
-        return A @ xv + b * F + e * zr
 
     for kk, zr_dot in enumerate(road.zr_dot):
         xdot = x[1] - x[3]
@@ -109,7 +128,7 @@ def numpy_loop_lq_forward(road, scheme):
         eps = sum(t * p for t, p in zip(theta, phi)) - force_prev
         sv = a0_hat * axd * h
         drive = xdot_prev - L * eps
-        z_next = z_hat * math.exp(-sv) + drive * h * phi1(sv)
+        z_next = z_hat * math.exp(-sv) + drive * h * _phi1(sv)
         g = theta[0] + theta[1] * v_prev - theta[2] * axd
         psi = g * zeta
         norm2 = c1 + sum((si * pi) ** 2 for si, pi in zip(s, phi))
@@ -121,8 +140,8 @@ def numpy_loop_lq_forward(road, scheme):
             scaled = [sum(shape[i][j] * scaled[j] for j in range(5)) for i in range(5)]
         theta = [t - h * gamma * (si * qi * err + leak * t) for t, si, qi in zip(theta, s, scaled)]
         a0_next = min(max(a0_hat - h * gamma_a0 * a0_nom ** 2 * psi * err, a0_low), a0_high)
-        dz_dzh = math.exp(-sv) - L * g * h * phi1(sv)
-        dz_da0 = -z_hat * math.exp(-sv) * axd * h + drive * h * dphi1(sv) * axd * h
+        dz_dzh = math.exp(-sv) - L * g * h * _phi1(sv)
+        dz_da0 = -z_hat * math.exp(-sv) * axd * h + drive * h * d_phi1(sv) * axd * h
         zeta = dz_dzh * zeta + dz_da0
         z_hat, a0_hat = z_next, a0_next
         # voltage 4.77-4.80
@@ -132,18 +151,7 @@ def numpy_loop_lq_forward(road, scheme):
         f_hat = sigma_a * z_hat - s1a0 * abs(xdot) * z_hat + s12 * xdot - s1a0 / a0_hat * L * eps
         v = min(max((FA - f_hat) / d_rho, 0.0), v_max)
         v = min(max(v, 0.0), dp.v_max)
-        # LuGre damper 4.5-4.6
-        zdot = xdot - dp.a_0 * abs(xdot) * z
-        F = dp.sigma_a * z + dp.sigma_0 * z * v + dp.sigma_1 * zdot + dp.sigma_2 * xdot + dp.sigma_b * xdot * v
-        sz = dp.a_0 * abs(xdot) * h
-        z = z * math.exp(-sz) + xdot * h * phi1(sz)
-        acc[kk] = (-THESIS_CAR.Cs * xdot - THESIS_CAR.Ks * x[0] - F) / THESIS_CAR.Ms
-        # car RK4 with F and zr' held
-        k1 = f(x, F, zr_dot)
-        k2 = f(x + h / 2 * k1, F, zr_dot)
-        k3 = f(x + h / 2 * k2, F, zr_dot)
-        k4 = f(x + h * k3, F, zr_dot)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x, z, F, acc[kk] = _damper_and_car(x, z, xdot, v, zr_dot, dp, (A, b, e), h)
         xdot_prev, v_prev, force_prev = xdot, v, F
     return acc
 
@@ -177,16 +185,10 @@ def numpy_loop_skyhook_inverse(road, scheme):
     force_prev = 0.0
     acc = np.empty(road.n_samples)
 
-    def phi1(sv):
-        return -math.expm1(-sv) / sv if sv > 1e-8 else 1.0 - 0.5 * sv
-
     def regressor(force, xd, zz):
         base = force * (1.0 if xd > 0 else -1.0 if xd < 0 else 0.0)
         ax, az = abs(xd), abs(zz)
         return [base * ax ** i * az ** j for i, j in exponents]
-
-    def f(xv, F, zr):
-        return A @ xv + b * F + e * zr
 
     for kk, zr_dot in enumerate(road.zr_dot):
         defl, zs_dot, xdot = x[0], x[1], x[1] - x[3]
@@ -219,22 +221,12 @@ def numpy_loop_skyhook_inverse(road, scheme):
         theta = [ti - h * gamma * (qi / si * err + leak * ti) for ti, si, qi in zip(theta, scales, scaled)]
         delta_c = delta_c + h * gamma_d * (abs(eps) - sigma_d * delta_c)
         sv = a0_law * abs(xdot_prev) * h
-        z_law = z_law * math.exp(-sv) + xdot_prev * h * phi1(sv)
+        z_law = z_law * math.exp(-sv) + xdot_prev * h * _phi1(sv)
         v = sum(ti * pi for ti, pi in zip(theta, regressor(FA, xdot, z_law)))
         v = min(max(v, 0.0), v_max_law)
         v = min(max(v, 0.0), dp.v_max)
         xdot_prev, v_prev, t_law = xdot, v, t_law + h
-        # LuGre damper 4.5-4.6
-        zdot = xdot - dp.a_0 * abs(xdot) * z
-        F = dp.sigma_a * z + dp.sigma_0 * z * v + dp.sigma_1 * zdot + dp.sigma_2 * xdot + dp.sigma_b * xdot * v
-        sz = dp.a_0 * abs(xdot) * h
-        z = z * math.exp(-sz) + xdot * h * phi1(sz)
-        acc[kk] = (-THESIS_CAR.Cs * xdot - THESIS_CAR.Ks * x[0] - F) / THESIS_CAR.Ms
-        k1 = f(x, F, zr_dot)
-        k2 = f(x + h / 2 * k1, F, zr_dot)
-        k3 = f(x + h / 2 * k2, F, zr_dot)
-        k4 = f(x + h * k3, F, zr_dot)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x, z, F, acc[kk] = _damper_and_car(x, z, xdot, v, zr_dot, dp, (A, b, e), h)
         force_prev = F
     return acc
 
