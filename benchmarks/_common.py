@@ -200,3 +200,20 @@ def assert_same_plant(model, params) -> None:
     np.testing.assert_array_equal(
         np.hstack([M.ravel() for M in scipy_matrices(params)]),
         np.hstack([M.ravel() for M in numeric_matrices(model, params)]))
+
+
+def time_study(name: str) -> tuple[float, int]:
+    """Wall time (s) and exit code of ``python -m workbench.cli reproduce NAME`` (full mode) in a fresh
+    process, writing into a temporary folder, run from the repository root."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory(prefix=f"bench_{name}_study_") as out:
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "workbench.cli", "reproduce", name, "--out", out],
+                              cwd=root, capture_output=True, text=True)
+        return time.perf_counter() - t0, done.returncode
+

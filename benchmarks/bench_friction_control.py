@@ -44,13 +44,11 @@ _PARSER.add_argument("--duration", type=float, default=None, help=argparse.SUPPR
 ARGS = parse_args(_PARSER)
 
 import datetime  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from _common import ONCE, library_files, machine_line, measure  # noqa: E402
+from _common import ONCE, library_files, machine_line, measure, time_study  # noqa: E402
 from workbench.controllers.friction_adaptive import (  # noqa: E402
     AdaptiveSettings,
     adaptation_rates,
@@ -168,14 +166,6 @@ def run_vm(duration: float, runs: int):
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def run_study() -> tuple[float, int]:
-    with tempfile.TemporaryDirectory(prefix="bench_friction_study_") as out:
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "workbench.cli", "reproduce", "friction-control", "--out", out],
-                              cwd=ROOT, capture_output=True, text=True)
-        return time.perf_counter() - t0, done.returncode
-
-
 def main() -> int:
     quick = ARGS.quick
     duration = 2.0 if quick else 10.0
@@ -194,7 +184,7 @@ def main() -> int:
     c = measure(lambda: python_loop(case[1], case[2]), **ONCE)
     dv = float(np.max(np.abs(c.result - a.result.v)))
     vm = None if quick else run_vm(duration, 2)
-    study = None if (quick or ARGS.no_study) else run_study()
+    study = None if (quick or ARGS.no_study) else time_study("friction-control")
 
     print(f"first call {first.median:.2f} s ({'gcc compile' if gcc_ran else 'cached library'})")
     print(f"agreement: Python loop vs compiled rollout, max |dv| {dv:.1e} m/s (|v| up to "

@@ -63,14 +63,12 @@ ARGS = parse_args(_PARSER)
 import datetime  # noqa: E402
 import logging  # noqa: E402
 import math  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 
-from _common import ONCE, buffer_kernel, library_files, machine_line, measure  # noqa: E402
+from _common import ONCE, buffer_kernel, library_files, machine_line, measure, time_study  # noqa: E402
 from studies.gms_pso import GMSPSOSettings, force_record  # noqa: E402
 from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, gms_mass_rollout, simulate_gms_mass  # noqa: E402
@@ -225,14 +223,6 @@ def run_vm(runs: int):
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def run_study() -> tuple[float, int]:
-    with tempfile.TemporaryDirectory(prefix="bench_gms_study_") as out:
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "workbench.cli", "reproduce", "gms-pso", "--out", out],
-                              cwd=ROOT, capture_output=True, text=True)
-        return time.perf_counter() - t0, done.returncode
-
-
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
@@ -242,7 +232,7 @@ def main() -> int:
     runs = ARGS.repeats or (5 if quick else 21)
     vm_runs = 1 if quick else 3
     n_base = ARGS.baseline_particles or (5 if quick else PARTICLES)
-    time_study = (not ARGS.no_study) and (ARGS.study or not quick)
+    study_timed = (not ARGS.no_study) and (ARGS.study or not quick)
     logging.getLogger("pyswarms").setLevel(logging.WARNING)
     try:
         import pyswarms  # noqa: F401
@@ -299,7 +289,7 @@ def main() -> int:
     vm = run_vm(vm_runs)
     dcost_vm = max(float(np.max(np.abs(np.array(vm[k]["costs"]) - costs_a) / np.abs(costs_a))) for k in vm)
 
-    study = run_study() if time_study else None
+    study = time_study("gms-pso") if study_timed else None
 
     # ---- report ---------------------------------------------------------------------------------
     def per(t, particles=PARTICLES):
