@@ -3,7 +3,9 @@
 The cost is eq. 5.71, the mean squared difference between the measured velocity and the velocity of
 the mass (5.1) under a candidate GMS model (5.2-5.4) driven by the same force. The swarm searches
 ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]`` with ``alpha_i = w_i / sum w``; each
-iteration evaluates the whole swarm with one threaded CasADi map over the compiled hybrid rollout.
+iteration evaluates the whole swarm with one threaded CasADi map: over groups of particles through a
+lane-parallel (SIMD) kernel of the hybrid rollout (:mod:`workbench.lanes`), or over single particles
+through CasADi's compiled rollout where that kernel cannot be built.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from identification.pso import PSOResult, PSOSettings, pso
 from workbench.compile import evaluate
 from workbench.errors import InputError, require_positive
 from workbench.experiment import ExperimentData
-from workbench.plants.friction import GMSParameters, gms_mass_rollout
+from workbench.lanes import lane_rollout_cost
+from workbench.plants.friction import GMSParameters, gms_mass_rollout, gms_mass_step
 from workbench.plants.stribeck import StribeckParameters
 
 MAX_BLOCKS = 10
@@ -46,20 +49,18 @@ def to_params(theta, n_blocks: int) -> GMSParameters:
                          stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=10 ** theta[3], sigma_S=theta[4]))
 
 
-@lru_cache(maxsize=8)
-def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
-               parallelization: str = "thread") -> ca.Function:
-    """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``: eq. 5.71 for the swarm.
+def _to_p(theta: ca.SX, n_blocks: int) -> ca.SX:
+    """Swarm position -> GMS vector (``alpha_i = w_i / sum w``, ``F_C <= F_S``, logarithms undone)."""
+    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
+    return ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]), 10 ** theta[3], theta[4],
+                      weights / ca.sum1(weights), 10 ** log_k)
 
-    The one-particle cost (around the compiled rollout) is mapped over the particles, on two threads
-    by default (``parallelization='serial'`` for one); ``m``, ``u`` and ``v`` are shared by all.
-    """
+
+def _scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
+                       parallelization: str) -> ca.Function:
     rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
-    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    mapping = ca.Function("to_p", [theta], [ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]),
-                                                       10 ** theta[3], theta[4], weights / ca.sum1(weights),
-                                                       10 ** log_k)])
+    mapping = ca.Function("to_p", [theta], [_to_p(theta, n_blocks)])
     th = ca.MX.sym("theta", 5 + 2 * n_blocks)
     m = ca.MX.sym("m")
     u = ca.MX.sym("u", 1, n)
@@ -68,6 +69,60 @@ def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
     one = ca.Function("gms_cost", [th, m, u, v], [ca.sumsqr(v - y[0, :]) / n])
     options = {"max_num_threads": 2} if parallelization == "thread" else {}
     return one.map(f"gms_swarm_cost_{parallelization}", parallelization, particles, [1, 2, 3], [], options)
+
+
+def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto"):
+    """The lane-parallel cost kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71, or ``(None, None)``.
+
+    Per lane: ``p = [m, to_p(theta)]``, then :func:`~workbench.plants.friction.gms_mass_step` over
+    the record with the squared velocity error accumulated, ``J = sum (v_k - v(t_k))^2 / n``: the
+    instructions of the scalar path, evaluated ``lanes`` particles at a time.
+    """
+    theta, m = ca.SX.sym("theta", 5 + 2 * n_blocks), ca.SX.sym("m")
+    prepare = ca.Function("to_p", [theta, m], [ca.vertcat(m, _to_p(theta, n_blocks))])
+    step = gms_mass_step(n_blocks, Ts, substeps)
+    x, p = ca.SX.sym("x", step.nnz_in(0)), ca.SX.sym("p", step.nnz_in(2))
+    u, v, acc = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("acc")
+    x_next, y = step(x, u, p)
+    cost_step = ca.Function("gms_cost_step", [x, p, u, v, acc], [x_next, acc + ca.sumsqr(v - y[0])])
+    return lane_rollout_cost("gms_swarm_lanes", prepare, cost_step, n, math_kind=math_kind)
+
+
+@lru_cache(maxsize=8)
+def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
+               parallelization: str = "thread", implementation: str = "lanes") -> ca.Function:
+    """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``: eq. 5.71 for the swarm.
+
+    Parameters
+    ----------
+    n_blocks, Ts, n, substeps
+        Block count, sampling interval (s), samples of the record, integration substeps per sample.
+    particles : int
+        Columns of ``Theta``.
+    parallelization : {"thread", "serial"}
+        Map over particles (or particle groups) on two threads, or on one.
+    implementation : {"lanes", "scalar"}
+        ``"lanes"``: :func:`lane_swarm_kernel`, 8 particles per call on AVX2 (the same instructions
+        as the scalar rollout; ``exp``/``log`` from libmvec, within 4 ulp), mapped over groups of
+        particles (the last group padded with copies of the last particle); falls back to
+        ``"scalar"`` where it cannot be built. ``"scalar"``: CasADi's generated C of the rollout
+        (:func:`~workbench.plants.friction.gms_mass_rollout`) mapped over the particles.
+    """
+    if implementation not in ("lanes", "scalar"):
+        raise InputError(f"implementation: 'lanes' or 'scalar', got {implementation!r}")
+    if implementation == "lanes":
+        kernel, _ = lane_swarm_kernel(n_blocks, Ts, n, substeps)
+        if kernel is not None:
+            lanes = kernel.size2_in(0)
+            groups = -(-particles // lanes)
+            options = {"max_num_threads": 2} if parallelization == "thread" else {}
+            mapped = kernel.map(f"gms_swarm_lanes_{parallelization}", parallelization, groups, [1, 2, 3], [], options)
+            th = ca.MX.sym("theta", 5 + 2 * n_blocks, particles)
+            m, u, v = ca.MX.sym("m"), ca.MX.sym("u", 1, n), ca.MX.sym("v", 1, n)
+            padded = ca.horzcat(th, ca.repmat(th[:, -1], 1, groups * lanes - particles))
+            cost = mapped(padded, m, u, v)[:, :particles]
+            return ca.Function(f"gms_swarm_cost_{parallelization}", [th, m, u, v], [cost])
+    return _scalar_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization)
 
 
 @dataclass

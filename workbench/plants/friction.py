@@ -333,7 +333,7 @@ def _gms_blocks(F, slip, v_old, v_new, const):
         force = ca.if_else(slipping, slip_force, stick_force)
         breaks = ca.fabs(force) > const["alpha"][i] * s_new
         F_next.append(force)
-        slip_next.append(ca.if_else(slipping, 1.0, ca.if_else(breaks, 1.0, 0.0)))
+        slip_next.append(ca.logic_or(slipping, breaks))
     return F_next, slip_next
 
 
