@@ -20,7 +20,8 @@ from identification.pso import PSOResult, PSOSettings, pso
 from workbench.compile import evaluate
 from workbench.errors import InputError, require_positive
 from workbench.experiment import ExperimentData
-from workbench.lanes import lane_rollout_cost
+from workbench.lanes import enabled as lanes_enabled
+from workbench.lanes import lane_rollout_cost, lane_width
 from workbench.plants.friction import GMSParameters, gms_mass_rollout, gms_mass_step
 from workbench.plants.stribeck import StribeckParameters
 
@@ -71,7 +72,7 @@ def _scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particle
     return one.map(f"gms_swarm_cost_{parallelization}", parallelization, particles, [1, 2, 3], [], options)
 
 
-def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto"):
+def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto", lanes: int = 0):
     """The lane-parallel cost kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71, or ``(None, None)``.
 
     Per lane: ``p = [m, to_p(theta)]``, then :func:`~workbench.plants.friction.gms_mass_step` over
@@ -85,7 +86,56 @@ def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind
     u, v, acc = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("acc")
     x_next, y = step(x, u, p)
     cost_step = ca.Function("gms_cost_step", [x, p, u, v, acc], [x_next, acc + ca.sumsqr(v - y[0])])
-    return lane_rollout_cost("gms_swarm_lanes", prepare, cost_step, n, math_kind=math_kind)
+    return lane_rollout_cost(f"gms_swarm_lanes{lanes or ''}", prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
+
+
+def _share_calls(share: int, width: int) -> list[int]:
+    """Vector groups per kernel call for ``share`` particles: two per call (two dependency chains to
+    overlap), three in one call when the count is odd; a group alone runs ~30 % slower per lane."""
+    groups = -(-share // width)
+    if groups <= 1:
+        return [groups]
+    calls = [2] * (groups // 2)
+    if groups % 2:
+        calls[-1] = 3
+    return calls
+
+
+def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int, parallelization: str,
+                     width: int) -> ca.Function | None:
+    """The swarm split evenly over the threads, each share in calls of the lane kernel (see
+    :func:`_share_calls`), padded with copies of the share's last particle; None if a kernel fails."""
+    dim = 5 + 2 * n_blocks
+    threads = 2 if parallelization == "thread" else 1
+    share = -(-particles // threads)
+    calls = _share_calls(share, width)
+    kernels = {}
+    for groups in set(calls):
+        kernels[groups], _ = lane_swarm_kernel(n_blocks, Ts, n, substeps, lanes=groups * width)
+        if kernels[groups] is None:
+            return None
+    lanes = sum(calls) * width
+    th = ca.MX.sym("theta", dim, particles)
+    m, u, v = ca.MX.sym("m"), ca.MX.sym("u", 1, n), ca.MX.sym("v", 1, n)
+    part_theta = ca.MX.sym("theta", dim, lanes)
+    pieces, start = [], 0
+    for groups in calls:
+        pieces.append(kernels[groups](part_theta[:, start:start + groups * width], m, u, v))
+        start += groups * width
+    part = ca.Function("gms_swarm_share", [part_theta, m, u, v], [ca.horzcat(*pieces)])
+    columns, first = [], []
+    for t in range(threads):
+        own = list(range(t * share, min((t + 1) * share, particles)))
+        first += [t * lanes + j for j in range(len(own))]
+        own = own or [particles - 1]
+        columns += own + [own[-1]] * (lanes - len(own))
+    spread = th[:, columns]
+    if threads == 1:
+        costs = part(spread, m, u, v)
+    else:
+        costs = part.map("gms_swarm_shares", "thread", threads, [1, 2, 3], [], {"max_num_threads": threads})(
+            spread, m, u, v)
+    return ca.Function(f"gms_swarm_cost_{parallelization}", [th, m, u, v], [costs[:, first]])
 
 
 @lru_cache(maxsize=8)
@@ -102,26 +152,19 @@ def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
     parallelization : {"thread", "serial"}
         Map over particles (or particle groups) on two threads, or on one.
     implementation : {"lanes", "scalar"}
-        ``"lanes"``: :func:`lane_swarm_kernel`, 8 particles per call on AVX2 (the same instructions
-        as the scalar rollout; ``exp``/``log`` from libmvec, within 4 ulp), mapped over groups of
-        particles (the last group padded with copies of the last particle); falls back to
-        ``"scalar"`` where it cannot be built. ``"scalar"``: CasADi's generated C of the rollout
-        (:func:`~workbench.plants.friction.gms_mass_rollout`) mapped over the particles.
+        ``"lanes"`` (default): the lane-parallel kernel (:func:`lane_swarm_kernel`; the scalar
+        path's instructions, ``exp``/``log`` from libmvec within 4 ulp), each thread's share of the
+        particles in calls of two or three vector groups (8 or 12 particles with AVX2); where it
+        cannot be built, ``"scalar"``: CasADi's generated C of the rollout
+        (:func:`~workbench.plants.friction.gms_mass_rollout`) mapped over the particles. The two
+        agree to rounding, which a stick/slip event can amplify (rarely, up to ~1e-4 relative).
     """
     if implementation not in ("lanes", "scalar"):
         raise InputError(f"implementation: 'lanes' or 'scalar', got {implementation!r}")
-    if implementation == "lanes":
-        kernel, _ = lane_swarm_kernel(n_blocks, Ts, n, substeps)
-        if kernel is not None:
-            lanes = kernel.size2_in(0)
-            groups = -(-particles // lanes)
-            options = {"max_num_threads": 2} if parallelization == "thread" else {}
-            mapped = kernel.map(f"gms_swarm_lanes_{parallelization}", parallelization, groups, [1, 2, 3], [], options)
-            th = ca.MX.sym("theta", 5 + 2 * n_blocks, particles)
-            m, u, v = ca.MX.sym("m"), ca.MX.sym("u", 1, n), ca.MX.sym("v", 1, n)
-            padded = ca.horzcat(th, ca.repmat(th[:, -1], 1, groups * lanes - particles))
-            cost = mapped(padded, m, u, v)[:, :particles]
-            return ca.Function(f"gms_swarm_cost_{parallelization}", [th, m, u, v], [cost])
+    if implementation == "lanes" and lanes_enabled():
+        cost = _lane_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, lane_width())
+        if cost is not None:
+            return cost
     return _scalar_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization)
 
 

@@ -124,6 +124,19 @@ def test_default_swarm_cost_pads_groups_and_agrees_with_the_scalar_path():
     assert alone[0] == ours[-1]  # a lane's result does not depend on its neighbours
 
 
+@pytest.mark.parametrize("parallelization", ["thread", "serial"])
+@pytest.mark.parametrize("particles", [1, 2, 9, 21])
+def test_swarm_split_over_threads_and_calls_keeps_every_particle_in_place(particles, parallelization):
+    """Shares per thread, 1-3 vector groups per call, padding: each column is its own particle's cost."""
+    u, v, swarm = _stick_slip_record(n=400)
+    swarm = swarm[:particles]
+    ours = evaluate(swarm_cost(4, 1e-3, u.size, 10, particles, parallelization), swarm.T, 1.0, u[None, :],
+                    v[None, :])[0].ravel()
+    one_by_one = [evaluate(swarm_cost(4, 1e-3, u.size, 10, 1, "serial"), theta[:, None], 1.0, u[None, :],
+                           v[None, :])[0][0, 0] for theta in swarm]
+    np.testing.assert_array_equal(ours, one_by_one)
+
+
 def test_disabled_lanes_fall_back_to_the_scalar_swarm_cost(monkeypatch):
     monkeypatch.setenv("WORKBENCH_NO_LANES", "1")
     assert not lanes.enabled()

@@ -52,7 +52,7 @@ _UNARY = {"OP_ASSIGN": "{a}", "OP_NEG": "(-{a})", "OP_SQ": "({a} * {a})", "OP_TW
 _HARDWARE = {"avx2": (4, "d", ("-mavx2",)), "sse2": (2, "b", ())}
 """Vector ISA -> (doubles per register, libmvec ABI letter, gcc flags)."""
 
-FLAGS = ("-O3", "-fno-semantic-interposition", "-ffp-contract=off")
+FLAGS = ("-O3", "-fno-semantic-interposition", "-ffp-contract=off", "-mtune=native")
 
 
 def _literal(value: float) -> str:
@@ -89,13 +89,34 @@ def sx_statements(fun: ca.Function, inputs: list[list[str]], outputs: list[list[
     """
     if not fun.is_a("SXFunction"):
         raise TypeError(f"{fun.name()}: lane-parallel C needs an SX Function, got {fun.class_name()}")
-    is_mask = [False] * max(fun.sz_w(), 1)
+    size = max(fun.sz_w(), 1)
+    is_mask = [False] * size
+    version = [0] * size  # work variables are reused: (index, version) names one value
+    negation = {}  # mask value -> the mask value it negates (OP_NOT)
+    selected = {}  # value -> (mask value, operand value) of an OP_IF_ELSE_ZERO
 
     def value(i):
         return f"b2d({work}m{i})" if is_mask[i] else f"{work}{i}"
 
     def mask(i):
         return f"{work}m{i}" if is_mask[i] else f"truth({work}{i})"
+
+    def current(i):
+        return i, version[i]
+
+    def fused_if_else(a, b):
+        """``if_else(c, x, y)`` arrives as ``(c ? x : 0) + (!c ? y : 0)``: one blend of the kept operands."""
+        pick_a, pick_b = selected.get(current(a)), selected.get(current(b))
+        if pick_a is None or pick_b is None:
+            return None
+        if negation.get(pick_b[0]) == pick_a[0]:
+            positive, negative = pick_a, pick_b
+        elif negation.get(pick_a[0]) == pick_b[0]:
+            positive, negative = pick_b, pick_a
+        else:
+            return None
+        # + 0 turns -0 into +0, as the sum does; every other value passes unchanged
+        return f"(sel({positive[1]}, {positive[2]}, {negative[2]}) + ZERO)"
 
     lines = []
     for k in range(fun.n_instructions()):
@@ -105,19 +126,26 @@ def sx_statements(fun: ca.Function, inputs: list[list[str]], outputs: list[list[
             lines.append(f"{outputs[outs[0]][outs[1]]} = {value(ins[0])};")
             continue
         o = outs[0]
+        record = None
         if op in _MASK_OPS:
             line, result_mask = f"{work}m{o} = ({value(ins[0])} {_MASK_OPS[op]} {value(ins[1])});", True
         elif op == "OP_NOT":
             operand = f"~{work}m{ins[0]}" if is_mask[ins[0]] else f"({work}{ins[0]} == ZERO)"
             line, result_mask = f"{work}m{o} = {operand};", True
+            record = ("not", current(ins[0])) if is_mask[ins[0]] else None
         elif op in ("OP_AND", "OP_OR"):
             line, result_mask = f"{work}m{o} = ({mask(ins[0])} {'&' if op == 'OP_AND' else '|'} {mask(ins[1])});", True
-        elif op == "OP_IF_ELSE_ZERO":
-            line, result_mask = f"{work}{o} = (vd)({mask(ins[0])} & (vl){value(ins[1])});", False
+        elif op == "OP_IF_ELSE_ZERO":  # operands kept in constants of their own, for fused_if_else
+            line = (f"const vl {work}c{k} = {mask(ins[0])}; const vd {work}s{k} = {value(ins[1])}; "
+                    f"{work}{o} = (vd)({work}c{k} & (vl){work}s{k});")
+            result_mask = False
+            record = ("select", (current(ins[0]), f"{work}c{k}", f"{work}s{k}")) if is_mask[ins[0]] else None
         elif op == "OP_INPUT":
             line, result_mask = f"{work}{o} = {inputs[ins[0]][ins[1]]};", False
         elif op == "OP_CONST":
             line, result_mask = f"{work}{o} = bcast({_literal(fun.instruction_constant(k))});", False
+        elif op == "OP_ADD" and (blend := fused_if_else(ins[0], ins[1])) is not None:
+            line, result_mask = f"{work}{o} = {blend};", False
         elif op in _BINARY:
             line, result_mask = f"{work}{o} = {_BINARY[op].format(a=value(ins[0]), b=value(ins[1]))};", False
         elif op in _UNARY:
@@ -126,6 +154,9 @@ def sx_statements(fun: ca.Function, inputs: list[list[str]], outputs: list[list[
             raise NotImplementedError(f"{fun.name()}: no lane-parallel form for CasADi operation {op}")
         lines.append(line)
         is_mask[o] = result_mask
+        version[o] += 1
+        if record is not None:
+            (negation if record[0] == "not" else selected)[current(o)] = record[1]
     return lines
 
 
@@ -200,14 +231,35 @@ def _prelude(lanes: int, width: int, abi: str, math_kind: str) -> str:
 
     if math_kind == "mvec":
         vector_math = f"""
-typedef double hw __attribute__((vector_size({8 * width})));
-extern hw _ZGV{abi}N{width}v_exp(hw);
-extern hw _ZGV{abi}N{width}v_log(hw);
-#define VMATH(NAME, CALL) static inline vd NAME(vd x) {{ \\
-  vd r; for (int j = 0; j < {lanes}; j += {width}) {{ hw part; memcpy(&part, (double*)&x + j, sizeof part); \\
-  part = CALL(part); memcpy((double*)&r + j, &part, sizeof part); }} return r; }}
-VMATH(v_exp, _ZGV{abi}N{width}v_exp)
-VMATH(v_log, _ZGV{abi}N{width}v_log)
+extern vd _ZGV{abi}N{width}v_exp(vd);
+extern vd _ZGV{abi}N{width}v_log(vd);
+#include <immintrin.h>
+static inline int any_lane(vl mask) {{
+#if defined(__AVX__) && {lanes} == 4
+  return !_mm256_testz_si256((__m256i)mask, (__m256i)mask);
+#elif defined(__SSE2__) && {lanes} == 2
+  return _mm_movemask_pd((__m128d)mask) != 0;
+#else
+  long long any = 0; for (int j = 0; j < {lanes}; ++j) any |= mask[j]; return any != 0;
+#endif
+}}
+/* libmvec's vector path covers |x| <= ~708 (exp) and positive normal numbers (log); one lane outside sends
+   the whole vector to its scalar fallback, ~6x slower. Such lanes are taken out and done alone: exp is
+   exactly 0 below -746, glibc's scalar exp/log elsewhere. */
+static inline vd v_exp(vd x) {{
+  vl out = (x < bcast(-708.0)) | (x > bcast(708.0));
+  if (!any_lane(out)) return _ZGV{abi}N{width}v_exp(x);
+  vd r = _ZGV{abi}N{width}v_exp(sel(out, ZERO, x));
+  for (int j = 0; j < {lanes}; ++j) if (out[j]) r[j] = x[j] < -746.0 ? 0.0 : exp(x[j]);
+  return r;
+}}
+static inline vd v_log(vd x) {{
+  vl in = (x >= bcast(0x1p-1022)) & (x <= bcast(0x1.fffffffffffffp1023));
+  if (!any_lane(~in)) return _ZGV{abi}N{width}v_log(x);
+  vd r = _ZGV{abi}N{width}v_log(sel(in, x, ONE));
+  for (int j = 0; j < {lanes}; ++j) if (!in[j]) r[j] = log(x[j]);
+  return r;
+}}
 """
     elif math_kind == "poly":
         vector_math = _POLY

@@ -313,8 +313,11 @@ def _gms_constants(p, h):
             "hC_alpha": [h * C * p[5 + i] for i in range(n)]}
 
 
-def _gms_blocks(F, slip, v_old, v_new, const):
+def _gms_blocks(F, slip, v_old, v_new, const, flags_exact=False):
     """One GMS block update (module notes, step 2-3) on SX scalars; ``const`` from :func:`_gms_constants`.
+
+    ``slip`` holds the blocks' slip flags: state values read as ``slip > 0.5``, or, with
+    ``flags_exact``, this function's own 0/1 results of the previous substep, used as they are.
 
     The slip update ``(F + h C alpha sgn v) / (1 + h C / s)`` is written ``(F + h C alpha sgn v) s / (s + h C)``
     (one division for all blocks) and ``(|v| / V_S)^sigma_S`` as ``exp(sigma_S log(|v| / V_S))``: the same
@@ -327,7 +330,7 @@ def _gms_blocks(F, slip, v_old, v_new, const):
     crossed = v_old * v_new <= 0
     F_next, slip_next = [], []
     for i in range(const["n"]):
-        slipping = ca.logic_and(slip[i] > 0.5, ca.logic_not(crossed))
+        slipping = ca.logic_and(slip[i] if flags_exact else slip[i] > 0.5, ca.logic_not(crossed))
         stick_force = F[i] + const["hk"][i] * v_new
         slip_force = (F[i] + const["hC_alpha"][i] * sgn) * shrink
         force = ca.if_else(slipping, slip_force, stick_force)
@@ -390,10 +393,10 @@ def gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Function:
     y = ca.vertcat(vel, _total(F))
     const = _gms_constants(gms, h)
     h_per_mass = h / mass
-    for _ in range(substeps):
+    for substep in range(substeps):
         v_new = vel + h_per_mass * (u - _total(F))
         pos = pos + h * v_new
-        F, slip = _gms_blocks(F, slip, vel, v_new, const)
+        F, slip = _gms_blocks(F, slip, vel, v_new, const, flags_exact=substep > 0)
         vel = v_new
     x_next = ca.vertcat(pos, vel, *F, *slip)
     return ca.Function("gms_mass_step", [x0, u, p], [x_next, y], ["x", "u", "p"], ["x_next", "y"])
@@ -426,8 +429,8 @@ def gms_friction_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Functi
     y = _total(F)
     v_old = x0[2 * n]
     const = _gms_constants(p, h)
-    for _ in range(substeps):
-        F, slip = _gms_blocks(F, slip, v_old, v, const)
+    for substep in range(substeps):
+        F, slip = _gms_blocks(F, slip, v_old, v, const, flags_exact=substep > 0)
         v_old = v
     x_next = ca.vertcat(*F, *slip, v)
     return ca.Function("gms_friction_step", [x0, v, p], [x_next, y], ["x", "u", "p"], ["x_next", "y"])
