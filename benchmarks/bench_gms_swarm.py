@@ -14,20 +14,23 @@ in ``search_bounds(4)`` from the same generator.
 
 Cases, each a whole-swarm evaluation of eq. 5.71 for the 50 particles:
 
-* (a) ours: ``identification.gms.swarm_cost`` (compiled rollout ``gms_mass_rollout``, thread map
-  on 2 threads), called as the study calls it:
-  ``evaluate(cost, swarm.T, m, u[None, :], v[None, :])``;
-* (b) the same Function with a serial map (``swarm_cost(..., parallelization='serial')``, 1 thread;
-  checked to give the same costs);
-* (c) the CasADi virtual machine: (a) and (b) in a subprocess with ``WORKBENCH_NO_COMPILE=1``
-  (the rollout is then not compiled);
+* (a) ours: ``identification.gms.swarm_cost`` as the study calls it,
+  ``evaluate(cost, swarm.T, m, u[None, :], v[None, :])``: the lane-parallel kernel
+  (``workbench.lanes``: the rollout's SX instructions on AVX2 vectors, 4 particles per register,
+  two or three registers interleaved per call, libmvec ``exp``/``log``), each of the 2 threads
+  taking half the swarm;
+* (b) the same on 1 thread (``parallelization='serial'``);
+* (s) CasADi's own generated C (``implementation='scalar'``: ``gms_mass_rollout`` mapped over the
+  particles), 2 threads and 1 thread: the previous implementation;
+* (c) the CasADi virtual machine: (s) in a subprocess with ``WORKBENCH_NO_COMPILE=1`` (nothing is
+  compiled, so the lane kernel is not built either);
 * (d) the baseline: the discrete scheme of ``workbench.plants.friction`` (module notes, "Integration
   scheme") written as a plain Python loop on floats, one particle at a time, as a pyswarms objective
   ``(n_particles, dim) -> (n_particles,)``, driven for one iteration by
   ``pyswarms.single.GlobalBestPSO(...).optimize(f, iters=1)`` (one swarm evaluation) started from
   the same swarm (``init_pos``). Without pyswarms the objective is timed over the swarm directly.
   Before timing, the loop is checked to reproduce ``simulate_gms_mass`` velocities to 1e-10 m/s on
-  the thesis parameters, and its swarm costs are compared with (a).
+  the thesis parameters, and its swarm costs are compared with (a) and (s).
 
 Also (information): the compiled rollout kernel alone for one particle (``Function.buffer()``,
 zero copy), and (a) driven by pyswarms for one iteration. Figures are ns per particle per *sample*
@@ -70,10 +73,11 @@ import numpy as np  # noqa: E402
 
 from _common import ONCE, buffer_kernel, library_files, machine_line, measure, time_study  # noqa: E402
 from studies.gms_pso import GMSPSOSettings, force_record  # noqa: E402
+from workbench import lanes  # noqa: E402
 from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, gms_mass_rollout, simulate_gms_mass  # noqa: E402
 
-from identification.gms import search_bounds, swarm_cost  # noqa: E402
+from identification.gms import lane_swarm_kernel, search_bounds, share_calls, swarm_cost  # noqa: E402
 
 SWARM_COST = "identification.gms.swarm_cost"
 _swarm_cost = swarm_cost
@@ -104,8 +108,14 @@ def make_data(seed: int):
 
 
 def serial_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int) -> ca.Function:
-    """The swarm cost (``identification.gms.swarm_cost``) with a serial map."""
+    """The swarm cost (``identification.gms.swarm_cost``) on one thread."""
     return swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization="serial")
+
+
+def scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
+                      parallelization: str = "thread") -> ca.Function:
+    """CasADi's generated C of the rollout mapped over the particles (``implementation='scalar'``)."""
+    return swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, implementation="scalar")
 
 
 def swarm_costs(fun, swarm, u, v):
@@ -198,7 +208,7 @@ def pyswarms_one_iteration(objective, swarm, bounds):
 # --------------------------------------------------------------------------------------------
 
 def vm_worker() -> int:
-    """Time (a) and (b) uncompiled; print one JSON line."""
+    """Time (s) uncompiled, on 2 threads and 1; print one JSON line."""
     from workbench.compile import compiler
 
     assert compiler() is None, "the VM worker needs WORKBENCH_NO_COMPILE=1"
@@ -206,7 +216,7 @@ def vm_worker() -> int:
     n = u.size
     runs = ARGS.repeats or 3
     out = {}
-    for key, build in (("thread", _swarm_cost), ("serial", serial_swarm_cost)):
+    for key, build in (("thread", scalar_swarm_cost), ("serial", lambda *a: scalar_swarm_cost(*a, "serial"))):
         fun = build(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES)
         t = measure(lambda: swarm_costs(fun, swarm, u, v), runs, gc_off=False)
         out[key] = {"median": t.median, "min": t.min, "runs": t.runs, "costs": t.result.tolist()}
@@ -258,6 +268,11 @@ def main() -> int:
     t_first, _, _, _ = measure(lambda: swarm_costs(cost_fun, swarm, u, v), **ONCE)
     gcc_ran = bool(library_files() - before)
     serial_fun = serial_swarm_cost(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES)
+    scalar_fun = scalar_swarm_cost(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES)
+    scalar_serial = scalar_swarm_cost(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES, "serial")
+    _, math_kind = lane_swarm_kernel(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps)
+    share = -(-PARTICLES // 2)
+    plan = [g * lanes.lane_width() for g in share_calls(share, lanes.lane_width())] if math_kind else []
 
     # ---- agreement ------------------------------------------------------------------------------
     gms_p = THESIS_GMS.vector().tolist()
@@ -265,14 +280,18 @@ def main() -> int:
     dv = float(np.max(np.abs(v_py - truth.v)))
     costs_a = swarm_costs(cost_fun, swarm, u, v)
     costs_b = swarm_costs(serial_fun, swarm, u, v)
+    costs_s = swarm_costs(scalar_fun, swarm, u, v)
     objective = python_objective(u, v)
     t_check, _, _, costs_py = measure(lambda: objective(swarm[:n_base]), **ONCE)
     dcost_ab = float(np.max(np.abs(costs_b - costs_a) / np.abs(costs_a)))
+    rel_as = np.abs(costs_s - costs_a) / np.abs(costs_s)
     dcost_py = float(np.max(np.abs(costs_py - costs_a[:n_base]) / np.abs(costs_a[:n_base])))
 
     # ---- timings --------------------------------------------------------------------------------
     a = measure(lambda: swarm_costs(cost_fun, swarm, u, v), runs, budget_s=None if quick else 10.0, gc_off=False)
     b = measure(lambda: swarm_costs(serial_fun, swarm, u, v), runs, budget_s=None if quick else 10.0, gc_off=False)
+    s2 = measure(lambda: swarm_costs(scalar_fun, swarm, u, v), runs, budget_s=None if quick else 10.0, gc_off=False)
+    s1 = measure(lambda: swarm_costs(scalar_serial, swarm, u, v), max(3, runs // 3), gc_off=False)
     rollout = gms_mass_rollout(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps)
     kernel = buffer_kernel(rollout, np.zeros(2 + 2 * BLOCKS), u, np.concatenate([[SETTINGS.mass], gms_p]))
     k1 = measure(kernel, runs)
@@ -287,7 +306,7 @@ def main() -> int:
         d = measure(lambda: objective(swarm[:n_base]), **ONCE)
         d_label = f"(d) Python loop objective over {n_base} particles (pyswarms NOT available)"
     vm = run_vm(vm_runs)
-    dcost_vm = max(float(np.max(np.abs(np.array(vm[k]["costs"]) - costs_a) / np.abs(costs_a))) for k in vm)
+    dcost_vm = max(float(np.max(np.abs(np.array(vm[k]["costs"]) - costs_s) / np.abs(costs_s))) for k in vm)
 
     study = time_study("gms-pso") if study_timed else None
 
@@ -301,13 +320,20 @@ def main() -> int:
     print("agreement")
     print(f"  Python loop vs simulate_gms_mass velocity (thesis parameters): max |dv| {dv:.1e} m/s "
           f"(|v| up to {np.max(np.abs(truth.v)):.3f} m/s)")
-    print(f"  swarm costs, max relative difference to (a): serial map {dcost_ab:.1e}, Python loop "
-          f"({n_base} particles) {dcost_py:.1e}, VM {dcost_vm:.1e}")
+    print(f"  swarm costs, max relative difference to (a): (b) 1 thread {dcost_ab:.1e}, Python loop "
+          f"({n_base} particles) {dcost_py:.1e}")
+    print(f"  (a) lanes vs (s) CasADi's scalar C: median relative difference {np.median(rel_as):.1e}, max "
+          f"{np.max(rel_as):.1e} (exp/log from {math_kind or 'NOT BUILT'}; a stick/slip event can amplify the last "
+          f"bit); VM vs (s) {dcost_vm:.1e}")
+    print(f"  lane kernel: {lanes.vector_isa()}, {lanes.lane_width()} particles per register, calls per thread "
+          f"{plan} particles for a share of {share}")
     print()
 
     rows = [
-        ("(a) swarm cost: compiled rollout, thread map, 2 threads", a.median, a.min, a.runs, PARTICLES),
-        ("(b) same, serial map (1 thread)", b.median, b.min, b.runs, PARTICLES),
+        ("(a) swarm cost: lane-parallel kernel, 2 threads", a.median, a.min, a.runs, PARTICLES),
+        ("(b) same, 1 thread", b.median, b.min, b.runs, PARTICLES),
+        ("(s) CasADi's scalar C of the rollout, thread map, 2 threads", s2.median, s2.min, s2.runs, PARTICLES),
+        ("(s) same, serial map (1 thread)", s1.median, s1.min, s1.runs, PARTICLES),
         ("(c) CasADi VM, thread map, 2 threads", vm["thread"]["median"], vm["thread"]["min"], vm["thread"]["runs"], PARTICLES),
         ("(c) CasADi VM, serial map", vm["serial"]["median"], vm["serial"]["min"], vm["serial"]["runs"], PARTICLES),
         (d_label, d.median, d.min, d.runs, n_base),
@@ -331,11 +357,13 @@ def main() -> int:
     print(f"  (d) Python loop / (a) compiled 2 threads: {speedup:8.1f}x")
     if a_pso is not None:
         print(f"  (d) / (a) both driven by pyswarms:        {d_ns / per(a_pso.median)[0]:8.1f}x")
-    print(f"  (b) serial / (a) 2 threads:               {b.median / a.median:8.2f}x  (thread-map gain)")
-    print(f"  (c) VM 2 threads / (a):                   {vm['thread']['median'] / a.median:8.1f}x")
-    print(f"  (c) VM serial / (b) serial:               {vm['serial']['median'] / b.median:8.1f}x")
+    print(f"  (b) 1 thread / (a) 2 threads:             {b.median / a.median:8.2f}x  (thread gain)")
+    print(f"  (s) scalar C / (a) lanes, 2 threads:      {s2.median / a.median:8.2f}x  (lane-parallel gain)")
+    print(f"  (s) scalar C / (b) lanes, 1 thread:       {s1.median / b.median:8.2f}x")
+    print(f"  (d) / (s) scalar C, 2 threads:            {d_ns / per(s2.median)[0]:8.1f}x")
+    print(f"  (c) VM 2 threads / (s) 2 threads:         {vm['thread']['median'] / s2.median:8.1f}x")
     print(f"  (d) / (c) VM 2 threads:                   {d_ns / per(vm['thread']['median'])[0]:8.1f}x")
-    print(f"  (b) per particle / rollout kernel alone:  {b.median / PARTICLES / k1.median:8.2f}x  (map + wrapper overhead)")
+    print(f"  (s) serial per particle / kernel alone:   {s1.median / PARTICLES / k1.median:8.2f}x  (map + wrapper overhead)")
     print()
 
     checks = [
@@ -356,7 +384,7 @@ def main() -> int:
         print(f"{'PASS' if ok else 'FAIL'}  {text}")
     vm_ns = per(vm["thread"]["median"])
     print(f"info  CasADi VM (2 threads): {vm_ns[0]:.0f} ns per particle per sample, {vm_ns[1]:.1f} per substep; "
-          f"serial map {per(b.median)[0]:.1f} ns per particle per sample compiled")
+          f"CasADi's scalar C {per(s2.median)[0]:.1f} (2 threads); lanes on 1 thread {per(b.median)[0]:.1f}")
     if study is None:
         print("info  full gms-pso study not timed (--quick or --no-study; --study forces it)")
     if not have_pyswarms:

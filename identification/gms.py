@@ -89,7 +89,7 @@ def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind
     return lane_rollout_cost(f"gms_swarm_lanes{lanes or ''}", prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
 
 
-def _share_calls(share: int, width: int) -> list[int]:
+def share_calls(share: int, width: int) -> list[int]:
     """Vector groups per kernel call for ``share`` particles: two per call (two dependency chains to
     overlap), three in one call when the count is odd; a group alone runs ~30 % slower per lane."""
     groups = -(-share // width)
@@ -104,11 +104,11 @@ def _share_calls(share: int, width: int) -> list[int]:
 def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int, parallelization: str,
                      width: int) -> ca.Function | None:
     """The swarm split evenly over the threads, each share in calls of the lane kernel (see
-    :func:`_share_calls`), padded with copies of the share's last particle; None if a kernel fails."""
+    :func:`share_calls`), padded with copies of the share's last particle; None if a kernel fails."""
     dim = 5 + 2 * n_blocks
     threads = 2 if parallelization == "thread" else 1
     share = -(-particles // threads)
-    calls = _share_calls(share, width)
+    calls = share_calls(share, width)
     kernels = {}
     for groups in set(calls):
         kernels[groups], _ = lane_swarm_kernel(n_blocks, Ts, n, substeps, lanes=groups * width)

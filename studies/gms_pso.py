@@ -3,9 +3,10 @@
 Data as in Fig. 5.8: a random force into the mass (1 kg) under the thesis' four-block GMS friction,
 the velocity measured with noise. For each block count the swarm (thesis settings: 50 particles, 50
 iterations, w 0.9 -> 0.4, c1 = c2 = 1) minimises eq. 5.71 over the physical parameters; the whole
-swarm is one threaded map over a compiled rollout. The table puts Table 5.1 beside ours, and the
-study says how far the swarm's best cost is from the cost of the true parameters on the same data
-(the noise floor), which decides whether "the best J after 50 iterations" can tell block counts apart.
+swarm is one threaded map over lane-parallel compiled rollouts (:mod:`workbench.lanes`). The table
+puts Table 5.1 beside ours, and the study says how far the swarm's best cost is from the cost of the
+true parameters on the same data (the noise floor), which decides whether "the best J after 50
+iterations" can tell block counts apart.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from identification.gms import lane_swarm_kernel, search_bounds, swarm_cost
+from identification.gms import lane_swarm_kernel, search_bounds, share_calls, swarm_cost
 from workbench import lanes
 from workbench.compile import evaluate
 from workbench.errors import InputError
@@ -122,6 +122,16 @@ def test_default_swarm_cost_pads_groups_and_agrees_with_the_scalar_path():
     assert np.median(relative) < 1e-12 and np.max(relative) < 1e-3
     alone = evaluate(swarm_cost(4, 1e-3, u.size, 10, 1), swarm[-1:].T, 1.0, u[None, :], v[None, :])[0].ravel()
     assert alone[0] == ours[-1]  # a lane's result does not depend on its neighbours
+
+
+@pytest.mark.parametrize("width", [2, 4])
+def test_share_calls_cover_the_share_without_lone_groups(width):
+    for share in range(1, 130):
+        calls = share_calls(share, width)
+        lanes_used = sum(calls) * width
+        assert share <= lanes_used < share + width  # at most one register's worth of padding
+        if share > width:
+            assert set(calls) <= {2, 3} and calls.count(3) <= 1
 
 
 @pytest.mark.parametrize("parallelization", ["thread", "serial"])

@@ -1,22 +1,33 @@
 """Lane-parallel C for CasADi SX Functions: one instruction stream evaluated for several particles at once.
 
-CasADi's code generator writes scalar C: a swarm is then a loop of scalar rollouts, and a GMS
-substep, bound by one ``log`` and two ``exp``, runs at the speed of scalar libm. This module lowers
-the *same* SX instruction list (``Function.instruction_id``/``instruction_input``/...) to C on GCC
-vector types (``vector_size``), one lane per particle, with the vector ``exp``/``log`` of glibc's
-libmvec (``_ZGVdN4v_exp``...), and wraps the result in CasADi's external-function API, so it loads
-with ``casadi.external`` and maps over particle groups like any other Function.
+CasADi's code generator writes scalar C, so a swarm is a loop of scalar rollouts, and a GMS substep,
+bound by one ``log`` and two ``exp``, runs at the speed of scalar libm (~70 ns per particle per
+substep here). This module lowers the *same* SX instruction list (``Function.instruction_id``,
+``instruction_input``, ...) to C on GCC vector types (``vector_size``), one lane per particle, and
+wraps the result in CasADi's external-function API: it loads with ``casadi.external`` and maps
+(over threads, over particle groups) like any other Function. The model stays the symbolic CasADi
+model; only the evaluation is vectorised.
 
-Semantics are CasADi's, lane by lane: comparisons and logic give 1.0/0.0, ``if_else_zero`` and
-``fabs`` are bit masks, ``fmax``/``fmin`` return the non-NaN operand, ``sign`` is ``casadi_sign``.
-Built with ``-ffp-contract=off`` and ``math="libm"`` (scalar ``exp``/``log`` per lane), a kernel gives
-CasADi's results bit for bit; with ``math="mvec"`` only ``exp``/``log`` round differently (libmvec is
-within 4 ulp).
+Semantics are CasADi's, lane by lane: comparisons and logic give 1.0/0.0 when used as numbers (kept
+as bit masks while they feed logic and ``if_else``), ``if_else`` is a blend, ``fmax``/``fmin``
+return the non-NaN operand, ``sign`` is ``casadi_sign``; built with ``-ffp-contract=off``, so no
+operation is fused. ``exp``/``log`` come from one of three sources (``math_kind``):
 
-:func:`lane_rollout_cost` builds the kernel the swarm needs: per lane, ``p = prepare(theta, shared)``,
-then ``n`` steps ``(x, acc) <- step(x, p, u_k, y_k, acc)`` from ``x = 0, acc = 0``, and ``acc / n``.
-It returns ``None`` (callers keep CasADi's scalar path) where there is no C compiler, the compiler
-has no vector extensions, or ``WORKBENCH_NO_COMPILE`` / ``WORKBENCH_NO_LANES`` is set.
+* ``"mvec"``: glibc's vector libmvec (``_ZGVdN4v_exp``, ``_ZGVdN4v_log``; within 4 ulp). A lane
+  outside its fast range (``|x| > 708`` for exp, non-normal for log) would send the whole vector
+  to a scalar fallback six times slower, so such lanes are computed alone;
+* ``"poly"``: branch-free vector versions of fdlibm's ``e_exp.c``/``e_log.c`` written here (within
+  1 ulp of glibc; for C libraries without libmvec);
+* ``"libm"``: glibc's scalar functions lane by lane: the kernel then gives CasADi's results bit for
+  bit (the tests' reference).
+
+:func:`lane_rollout_cost` builds the kernel a swarm needs: per lane ``p = prepare(theta, shared)``,
+then ``n`` steps ``(x, acc) <- step(x, p, u_k, y_k, acc)`` from ``x = 0, acc = 0``, and ``acc / n``;
+the statements of two or three register groups are interleaved so that the CPU overlaps their
+dependency chains. :func:`lane_function` evaluates any SX Function one register of lanes at a time.
+Both return ``(None, None)`` (callers keep CasADi's scalar path) where this is not an x86-64 CPU,
+there is no C compiler, the build fails, an operation has no lane form, or ``WORKBENCH_NO_COMPILE``
+or ``WORKBENCH_NO_LANES`` is set. Libraries are cached beside :func:`workbench.compile.compiled`'s.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import platform
 import subprocess
 import tempfile
 import warnings
@@ -247,7 +259,7 @@ static inline int any_lane(vl mask) {{
    the whole vector to its scalar fallback, ~6x slower. Such lanes are taken out and done alone: exp is
    exactly 0 below -746, glibc's scalar exp/log elsewhere. */
 static inline vd v_exp(vd x) {{
-  vl out = (x < bcast(-708.0)) | (x > bcast(708.0));
+  vl out = (vd)((vl)x & ABS_BITS) > bcast(708.0);
   if (!any_lane(out)) return _ZGV{abi}N{width}v_exp(x);
   vd r = _ZGV{abi}N{width}v_exp(sel(out, ZERO, x));
   for (int j = 0; j < {lanes}; ++j) if (out[j]) r[j] = x[j] < -746.0 ? 0.0 : exp(x[j]);
@@ -426,8 +438,10 @@ def vector_isa() -> str:
 
 
 def enabled() -> bool:
-    """Whether lane-parallel kernels are built here (a C compiler, not disabled by the environment)."""
-    return compiler() is not None and os.environ.get("WORKBENCH_NO_LANES", "") in ("", "0")
+    """Whether lane-parallel kernels are built here: an x86-64 CPU (the kernels use its vector
+    extensions and glibc's libmvec names), a C compiler, and no ``WORKBENCH_NO_LANES=1``."""
+    return (platform.machine().lower() in ("x86_64", "amd64") and compiler() is not None
+            and os.environ.get("WORKBENCH_NO_LANES", "") in ("", "0"))
 
 
 def _build(source: str, name: str, flags: tuple[str, ...], libraries: tuple[str, ...]) -> Path:
