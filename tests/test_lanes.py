@@ -110,6 +110,22 @@ def test_gms_lane_kernel_with_libm_reproduces_the_scalar_swarm_cost_bit_for_bit(
     np.testing.assert_array_equal(ours, scalar)
 
 
+@pytest.mark.parametrize("kind", ["poly", "mvec"])
+def test_gms_lane_kernel_with_vector_math_agrees_with_the_scalar_swarm_cost(kind):
+    u, v, swarm = _stick_slip_record(n=800)
+    kernel, used = lane_swarm_kernel(4, 1e-3, u.size, 10, kind)
+    if used is None:
+        pytest.skip(f"{kind} math not available here")
+    lanes_per_call = kernel.size2_in(0)
+    swarm = swarm[:lanes_per_call * (swarm.shape[0] // lanes_per_call)]
+    mapped = kernel.map(f"gms_lanes_{kind}", "serial", swarm.shape[0] // lanes_per_call, [1, 2, 3], [])
+    ours = evaluate(mapped, swarm.T, 1.0, u[None, :], v[None, :])[0].ravel()
+    scalar = evaluate(swarm_cost(4, 1e-3, u.size, 10, swarm.shape[0], implementation="scalar"),
+                      swarm.T, 1.0, u[None, :], v[None, :])[0].ravel()
+    relative = np.abs(ours - scalar) / scalar
+    assert np.median(relative) < 1e-12 and np.max(relative) < 1e-3
+
+
 def test_default_swarm_cost_pads_groups_and_agrees_with_the_scalar_path():
     u, v, swarm = _stick_slip_record()
     swarm = swarm[:13]  # not a multiple of the lanes per call
