@@ -21,7 +21,7 @@ from workbench.compile import evaluate
 from workbench.errors import InputError, require_positive
 from workbench.experiment import ExperimentData
 from workbench.lanes import enabled as lanes_enabled
-from workbench.lanes import lane_rollout_cost, lane_width
+from workbench.lanes import lane_rollout_cost, lane_width, prebuild_rollout_costs
 from workbench.plants.friction import GMSParameters, gms_mass_rollout, gms_mass_step
 from workbench.plants.stribeck import StribeckParameters
 
@@ -72,13 +72,8 @@ def _scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particle
     return one.map(f"gms_swarm_cost_{parallelization}", parallelization, particles, [1, 2, 3], [], options)
 
 
-def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto", lanes: int = 0):
-    """The lane-parallel cost kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71, or ``(None, None)``.
-
-    Per lane: ``p = [m, to_p(theta)]``, then :func:`~workbench.plants.friction.gms_mass_step` over
-    the record with the squared velocity error accumulated, ``J = sum (v_k - v(t_k))^2 / n``: the
-    instructions of the scalar path, evaluated ``lanes`` particles at a time.
-    """
+def _lane_swarm_parts(n_blocks: int, Ts: float, substeps: int) -> tuple[ca.Function, ca.Function]:
+    """``prepare`` and ``step`` of the lane kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71."""
     theta, m = ca.SX.sym("theta", 5 + 2 * n_blocks), ca.SX.sym("m")
     prepare = ca.Function("to_p", [theta, m], [ca.vertcat(m, _to_p(theta, n_blocks))])
     step = gms_mass_step(n_blocks, Ts, substeps)
@@ -86,7 +81,38 @@ def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind
     u, v, acc = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("acc")
     x_next, y = step(x, u, p)
     cost_step = ca.Function("gms_cost_step", [x, p, u, v, acc], [x_next, acc + ca.sumsqr(v - y[0])])
-    return lane_rollout_cost(f"gms_swarm_lanes{lanes or ''}", prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
+    return prepare, cost_step
+
+
+def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto", lanes: int = 0):
+    """The lane-parallel cost kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71, or ``(None, None)``.
+
+    Per lane: ``p = [m, to_p(theta)]``, then :func:`~workbench.plants.friction.gms_mass_step` over
+    the record with the squared velocity error accumulated, ``J = sum (v_k - v(t_k))^2 / n``: the
+    instructions of the scalar path, evaluated ``lanes`` particles at a time.
+    """
+    if not lanes_enabled():
+        return None, None
+    lanes = lanes or 2 * lane_width()
+    prepare, cost_step = _lane_swarm_parts(n_blocks, Ts, substeps)
+    return lane_rollout_cost(f"gms_swarm_lanes{lanes}", prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
+
+
+def prebuild_swarm_costs(block_counts, Ts: float, n: int, substeps: int, particles: int,
+                         parallelization: str = "thread") -> None:
+    """Compile the lane kernels :func:`swarm_cost` needs for several block counts side by side (gcc takes
+    1-3 s a kernel); without lane kernels here, nothing happens."""
+    if not lanes_enabled():
+        return
+    width = lane_width()
+    share = -(-particles // (2 if parallelization == "thread" else 1))
+    kernels = []
+    for b in dict.fromkeys(block_counts):
+        prepare, cost_step = _lane_swarm_parts(b, Ts, substeps)
+        for groups in sorted(set(share_calls(share, width))):
+            lanes = groups * width
+            kernels.append((f"gms_swarm_lanes{lanes}", prepare, cost_step, n, lanes))
+    prebuild_rollout_costs(kernels)
 
 
 def share_calls(share: int, width: int) -> list[int]:
@@ -109,6 +135,8 @@ def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles:
     threads = 2 if parallelization == "thread" else 1
     share = -(-particles // threads)
     calls = share_calls(share, width)
+    if len(set(calls)) > 1:
+        prebuild_swarm_costs([n_blocks], Ts, n, substeps, particles, parallelization)
     kernels = {}
     for groups in set(calls):
         kernels[groups], _ = lane_swarm_kernel(n_blocks, Ts, n, substeps, lanes=groups * width)
@@ -236,6 +264,7 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
     swarm = swarm or PSOSettings()
     u, v = data.u[None, :], data.y[None, :]
     fits = {}
+    prebuild_swarm_costs(blocks, float(data.Ts), data.n_samples, int(substeps), swarm.particles)
     for b in blocks:
         cost = swarm_cost(b, float(data.Ts), data.n_samples, int(substeps), swarm.particles)
         objective = lambda positions, cost=cost: evaluate(cost, positions.T, mass, u, v)[0].ravel()

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from identification.gms import lane_swarm_kernel, search_bounds, share_calls, swarm_cost
+from identification.gms import lane_swarm_kernel, prebuild_swarm_costs, search_bounds, share_calls, swarm_cost
 from workbench import lanes
 from workbench.compile import evaluate
 from workbench.errors import InputError
@@ -161,6 +161,21 @@ def test_swarm_split_over_threads_and_calls_keeps_every_particle_in_place(partic
     one_by_one = [evaluate(swarm_cost(4, 1e-3, u.size, 10, 1, "serial"), theta[:, None], 1.0, u[None, :],
                            v[None, :])[0][0, 0] for theta in swarm]
     np.testing.assert_array_equal(ours, one_by_one)
+
+
+def test_prebuilt_kernels_are_the_ones_the_swarm_loads(tmp_path, monkeypatch):
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path))
+    n = 123  # a record length no other test uses: nothing cached in memory
+    prebuild_swarm_costs([1, 2], 1e-3, n, 5, particles=50)
+    built = sorted(p.name for p in tmp_path.glob("*.so"))
+    assert len(built) == 4  # two block counts x calls of 8 and 12 particles (share of 25)
+    rng = np.random.default_rng(4)
+    for b in (1, 2):
+        lower, upper = search_bounds(b)
+        swarm = lower + rng.random((50, lower.size)) * (upper - lower)
+        cost = evaluate(swarm_cost(b, 1e-3, n, 5, 50), swarm.T, 1.0, rng.normal(size=(1, n)), np.zeros((1, n)))[0]
+        assert np.all(np.isfinite(cost))
+    assert sorted(p.name for p in tmp_path.glob("*.so")) == built
 
 
 def test_disabled_lanes_fall_back_to_the_scalar_swarm_cost(monkeypatch):

@@ -39,6 +39,7 @@ import platform
 import subprocess
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from pathlib import Path
 
@@ -461,23 +462,69 @@ def _build(source: str, name: str, flags: tuple[str, ...], libraries: tuple[str,
     return library
 
 
+def _kinds(math_kind: str) -> tuple[str, ...]:
+    return ("mvec", "poly") if math_kind == "auto" else (math_kind,)
+
+
+def _build_args(kind: str, isa: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """gcc flags and libraries of a kernel with ``kind`` math for ``isa``."""
+    return FLAGS + _HARDWARE[isa][2], ("-lmvec",) if kind == "mvec" else ()
+
+
 def _load(name: str, make_source, math_kind: str, isa: str):
     """Build ``make_source(width, abi, kind)`` for the first math kind that compiles; ``(Function, kind)``."""
-    width, abi, isa_flags = _HARDWARE[isa]
+    width, abi, _ = _HARDWARE[isa]
     errors = []
-    for kind in (("mvec", "poly") if math_kind == "auto" else (math_kind,)):
+    for kind in _kinds(math_kind):
         try:
             source = make_source(width, abi, kind)
         except NotImplementedError as error:
             warnings.warn(f"{error}; using CasADi's scalar code")
             return None, None
         try:
-            library = _build(source, name, FLAGS + isa_flags, ("-lmvec",) if kind == "mvec" else ())
+            library = _build(source, name, *_build_args(kind, isa))
             return ca.external(name, str(library)), kind
         except (OSError, subprocess.SubprocessError, RuntimeError) as error:
             errors.append(f"{kind}: {(getattr(error, 'stderr', '') or str(error)).strip()[:200]}")
     warnings.warn(f"building the lane-parallel {name} failed, using CasADi's scalar code: {'; '.join(errors)}")
     return None, None
+
+
+def prebuild_rollout_costs(kernels, math_kind: str = "auto", workers: int | None = None) -> None:
+    """Compile, concurrently, the libraries :func:`lane_rollout_cost` will load for ``kernels``.
+
+    Compiling one kernel takes gcc 1-3 s; a search over block counts needs several. This builds them
+    side by side (``workers``, default one per CPU) into the cache, so the later calls only load.
+    Failures are left for :func:`lane_rollout_cost` to report (it retries and falls back).
+
+    Parameters
+    ----------
+    kernels : iterable of (name, prepare, step, n_samples, lanes)
+        Arguments of :func:`lane_rollout_cost`.
+    """
+    _check_math(math_kind)
+    if not enabled():
+        return
+    isa = vector_isa()
+    width, abi, _ = _HARDWARE[isa]
+    kind = _kinds(math_kind)[0]
+    jobs = []
+    for name, prepare, step, n_samples, lanes in kernels:
+        groups = (int(lanes) or 2 * width) // width
+        try:
+            source = rollout_cost_source(name, prepare, step, int(n_samples), width, groups, abi, kind)
+        except NotImplementedError:
+            continue
+        jobs.append((source, name, *_build_args(kind, isa)))
+
+    def build(job):
+        try:
+            _build(*job)
+        except (OSError, subprocess.SubprocessError):
+            pass
+
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        list(pool.map(build, jobs))
 
 
 def _check_math(math_kind: str) -> None:
