@@ -8,13 +8,21 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from identification.gms import lane_swarm_kernel, prebuild_swarm_costs, search_bounds, share_calls, swarm_cost
+from identification.gms import (
+    lane_swarm_kernel,
+    prebuild_swarm_costs,
+    search_bounds,
+    share_calls,
+    swarm_cost,
+)
 from workbench import lanes
 from workbench.compile import evaluate
 from workbench.errors import InputError
 from workbench.plants.friction import THESIS_GMS, simulate_gms_mass
 
-pytestmark = pytest.mark.skipif(not lanes.enabled(), reason="no C compiler: lane kernels are not built")
+pytestmark = pytest.mark.skipif(
+    not lanes.enabled(),
+    reason="lane kernels are not built here (not x86-64, no C compiler, or WORKBENCH_NO_LANES / NO_COMPILE set)")
 
 
 def _ops_function():
