@@ -237,8 +237,9 @@ static inline __attribute__((always_inline)) vd v_log(vd x) {
 """
 
 
-def _prelude(lanes: int, width: int, abi: str, math_kind: str) -> str:
-    """Types and helpers: ``vd`` (lanes doubles), ``vl`` (lanes int64 masks), exp/log, casts."""
+def _prelude(width: int, abi: str, math_kind: str) -> str:
+    """Types and helpers: ``vd`` (one register of ``width`` doubles), ``vl`` (its int64 masks), exp/log."""
+    lanes = width
     def splat(text):
         return "{" + ", ".join([text] * lanes) + "}"
 
@@ -356,7 +357,7 @@ def function_source(name: str, fun: ca.Function, width: int, abi: str, math_kind
     body = sx_statements(fun, [[f"in{a}[{i}]" for i in range(fun.nnz_in(a))] for a in range(n_in)],
                          [[f"out{r}[{i}]" for i in range(fun.nnz_out(r))] for r in range(n_out)])
     body_text = "\n  ".join(body)
-    return _prelude(width, width, abi, math_kind) + f"""
+    return _prelude(width, abi, math_kind) + f"""
 static void {name}_eval(const double** arg, double** res) {{
   {arrays}
   {work_names(fun)}
@@ -390,7 +391,7 @@ def rollout_cost_source(name: str, prepare: ca.Function, step: ca.Function, n_sa
                                            [f"bcast(arg[1][{i}])" for i in range(n_shared)]],
                                  [[f"p[g][{i}]" for i in range(n_p)]], "w")
     indent = "\n    "
-    return _prelude(width, width, abi, math_kind) + f"""
+    return _prelude(width, abi, math_kind) + f"""
 static inline __attribute__((always_inline)) void {name}_step(vd x[{groups}][{n_x}], vd p[{groups}][{n_p}],
                                                              vd uk, vd yk, vd acc[{groups}]) {{
   vd x_next[{groups}][{n_x}];
