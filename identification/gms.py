@@ -189,6 +189,8 @@ def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
     """
     if implementation not in ("lanes", "scalar"):
         raise InputError(f"implementation: 'lanes' or 'scalar', got {implementation!r}")
+    if parallelization not in ("thread", "serial"):
+        raise InputError(f"parallelization: 'thread' or 'serial', got {parallelization!r}")
     if implementation == "lanes" and lanes_enabled():
         cost = _lane_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, lane_width())
         if cost is not None:

@@ -212,6 +212,8 @@ def test_bad_arguments_are_named():
         lanes.lane_function(_ops_function(), "fast")
     with pytest.raises(InputError, match="implementation"):
         swarm_cost(2, 1e-3, 10, 10, 3, implementation="gpu")
+    with pytest.raises(InputError, match="parallelization"):
+        swarm_cost(2, 1e-3, 10, 10, 3, parallelization="openmp")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with pytest.raises(ValueError, match="lanes: must be a multiple"):
