@@ -175,7 +175,7 @@ def test_prebuilt_kernels_are_the_ones_the_swarm_loads(tmp_path, monkeypatch):
     monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path))
     n = 123  # a record length no other test uses: nothing cached in memory
     prebuild_swarm_costs([1, 2], 1e-3, n, 5, particles=50)
-    built = sorted(p.name for p in tmp_path.glob("*.so"))
+    built = sorted(p.name for p in tmp_path.glob("gms_swarm_lanes*.so"))
     assert len(built) == 4  # two block counts x calls of 8 and 12 particles (share of 25)
     rng = np.random.default_rng(4)
     for b in (1, 2):
@@ -183,7 +183,14 @@ def test_prebuilt_kernels_are_the_ones_the_swarm_loads(tmp_path, monkeypatch):
         swarm = lower + rng.random((50, lower.size)) * (upper - lower)
         cost = evaluate(swarm_cost(b, 1e-3, n, 5, 50), swarm.T, 1.0, rng.normal(size=(1, n)), np.zeros((1, n)))[0]
         assert np.all(np.isfinite(cost))
-    assert sorted(p.name for p in tmp_path.glob("*.so")) == built
+        # a record of another length within the same capacity (256) loads the same libraries
+        other = 200
+        u = rng.normal(size=other)
+        ours = evaluate(swarm_cost(b, 1e-3, other, 5, 50), swarm.T, 1.0, u[None, :], np.zeros((1, other)))[0]
+        scalar = evaluate(swarm_cost(b, 1e-3, other, 5, 50, implementation="scalar"), swarm.T, 1.0, u[None, :],
+                          np.zeros((1, other)))[0]
+        assert np.median(np.abs(ours - scalar) / scalar) < 1e-12
+    assert sorted(p.name for p in tmp_path.glob("gms_swarm_lanes*.so")) == built
 
 
 def test_disabled_lanes_fall_back_to_the_scalar_swarm_cost(monkeypatch):

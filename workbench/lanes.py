@@ -24,7 +24,8 @@ operation is fused. ``exp``/``log`` come from one of three sources (``math_kind`
 :func:`lane_rollout_cost` builds the kernel a swarm needs: per lane ``p = prepare(theta, shared)``,
 then ``n`` steps ``(x, acc) <- step(x, p, u_k, y_k, acc)`` from ``x = 0, acc = 0``, and ``acc / n``;
 the statements of two or three register groups are interleaved so that the CPU overlaps their
-dependency chains. :func:`lane_function` evaluates any SX Function one register of lanes at a time.
+dependency chains. A kernel is built for a record capacity (:func:`record_capacity`, a power of two)
+and runs over the record's own length, so records of similar length share one library. :func:`lane_function` evaluates any SX Function one register of lanes at a time.
 Both return ``(None, None)`` (callers keep CasADi's scalar path) where this is not an x86-64 CPU,
 there is no C compiler, the build fails, an operation has no lane form, or ``WORKBENCH_NO_COMPILE``
 or ``WORKBENCH_NO_LANES`` is set. Libraries are cached beside :func:`workbench.compile.compiled`'s.
@@ -369,9 +370,16 @@ static void {name}_eval(const double** arg, double** res) {{
            [fun.name_in(a) for a in range(n_in)], [fun.name_out(r) for r in range(n_out)])
 
 
-def rollout_cost_source(name: str, prepare: ca.Function, step: ca.Function, n_samples: int, width: int,
+def record_capacity(n_samples: int) -> int:
+    """Samples a kernel is built for: the next power of two, at least 256 (records of any length up
+    to it share one library; the kernel runs over the first ``count`` samples)."""
+    return max(256, 1 << (int(n_samples) - 1).bit_length())
+
+
+def rollout_cost_source(name: str, prepare: ca.Function, step: ca.Function, capacity: int, width: int,
                         groups: int, abi: str, math_kind: str) -> str:
-    """C source of :func:`lane_rollout_cost`'s kernel: ``groups`` vectors of ``width`` lanes.
+    """C source of :func:`lane_rollout_cost`'s kernel: ``groups`` vectors of ``width`` lanes, ``u`` and
+    ``y`` of ``capacity`` samples of which the first ``count`` (the fifth input) are used.
 
     The groups' statements are interleaved one by one, so that the CPU finds independent work
     (another group's) next to each long dependency chain (``log``, ``exp``, division).
@@ -401,7 +409,7 @@ static inline __attribute__((always_inline)) void {name}_step(vd x[{groups}][{n_
 }}
 
 static void {name}_eval(const double** arg, double** res) {{
-  /* arg: theta (dim x {lanes}, column j = lane j), shared, u (1 x n), y (1 x n); res: cost (1 x {lanes}) */
+  /* arg: theta (dim x {lanes}, column j = lane j), shared, u, y (1 x {capacity}), count; res: cost (1 x {lanes}) */
   vd th[{groups}][{dim}], p[{groups}][{n_p}], x[{groups}][{n_x}], acc[{groups}];
   for (int g = 0; g < {groups}; ++g) {{
     for (int i = 0; i < {dim}; ++i)
@@ -413,13 +421,16 @@ static void {name}_eval(const double** arg, double** res) {{
   }}
   const double* u = arg[2];
   const double* y = arg[3];
-  for (long k = 0; k < {n_samples}; ++k) {name}_step(x, p, bcast(u ? u[k] : 0.0), bcast(y ? y[k] : 0.0), acc);
+  long count = arg[4] ? (long)arg[4][0] : 0;
+  if (count > {capacity}) count = {capacity};
+  if (count < 0) count = 0;
+  for (long k = 0; k < count; ++k) {name}_step(x, p, bcast(u ? u[k] : 0.0), bcast(y ? y[k] : 0.0), acc);
   if (res[0])
     for (int g = 0; g < {groups}; ++g)
-      for (int j = 0; j < {width}; ++j) res[0][g * {width} + j] = acc[g][j] / {float(n_samples).hex()};
+      for (int j = 0; j < {width}; ++j) res[0][g * {width} + j] = acc[g][j] / (double)count;
 }}
-""" + _api(name, [(dim, lanes), (n_shared, 1), (1, n_samples), (1, n_samples)], [(1, lanes)],
-           ["theta", "shared", "u", "y"], ["cost"])
+""" + _api(name, [(dim, lanes), (n_shared, 1), (1, capacity), (1, capacity), (1, 1)], [(1, lanes)],
+           ["theta", "shared", "u", "y", "count"], ["cost"])
 
 
 def vector_isa() -> str:
@@ -512,11 +523,12 @@ def prebuild_rollout_costs(kernels, math_kind: str = "auto", workers: int | None
     jobs = []
     for name, prepare, step, n_samples, lanes in kernels:
         groups = (int(lanes) or 2 * width) // width
+        capacity = record_capacity(n_samples)
         try:
-            source = rollout_cost_source(name, prepare, step, int(n_samples), width, groups, abi, kind)
+            source = rollout_cost_source(f"{name}_c{capacity}", prepare, step, capacity, width, groups, abi, kind)
         except NotImplementedError:
             continue
-        jobs.append((source, name, *_build_args(kind, isa)))
+        jobs.append((source, f"{name}_c{capacity}", *_build_args(kind, isa)))
 
     def build(job):
         try:
@@ -534,15 +546,26 @@ def _check_math(math_kind: str) -> None:
 
 
 @lru_cache(maxsize=32)
-def _rollout_kernel(name: str, prepare_text: str, step_text: str, n_samples: int, lanes: int, math_kind: str,
+def _rollout_kernel(name: str, prepare_text: str, step_text: str, capacity: int, lanes: int, math_kind: str,
                     isa: str):
     prepare, step = ca.Function.deserialize(prepare_text), ca.Function.deserialize(step_text)
     width = _HARDWARE[isa][0]
     lanes = lanes or 2 * width
     if lanes % width:
         raise ValueError(f"lanes: must be a multiple of the vector width {width} ({isa}), got {lanes}")
-    return _load(name, lambda w, abi, kind: rollout_cost_source(name, prepare, step, n_samples, w, lanes // w, abi,
+    return _load(name, lambda w, abi, kind: rollout_cost_source(name, prepare, step, capacity, w, lanes // w, abi,
                                                                  kind), math_kind, isa)
+
+
+def _for_record(kernel: ca.Function, name: str, n_samples: int) -> ca.Function:
+    """``kernel`` (records of its capacity) as a Function of ``n_samples``-long ``u`` and ``y``."""
+    capacity = kernel.size2_in(2)
+    theta = ca.MX.sym("theta", kernel.sparsity_in(0))
+    shared = ca.MX.sym("shared", kernel.sparsity_in(1))
+    u, y = ca.MX.sym("u", 1, n_samples), ca.MX.sym("y", 1, n_samples)
+    pad = ca.DM.zeros(1, capacity - n_samples)
+    cost = kernel(theta, shared, ca.horzcat(u, pad), ca.horzcat(y, pad), n_samples)
+    return ca.Function(name, [theta, shared, u, y], [cost], ["theta", "shared", "u", "y"], ["cost"])
 
 
 def lane_rollout_cost(name: str, prepare: ca.Function, step: ca.Function, n_samples: int, lanes: int = 0,
@@ -576,8 +599,11 @@ def lane_rollout_cost(name: str, prepare: ca.Function, step: ca.Function, n_samp
     _check_math(math_kind)
     if not enabled():
         return None, None
-    return _rollout_kernel(name, prepare.serialize(), step.serialize(), int(n_samples), int(lanes), math_kind,
-                           vector_isa())
+    n_samples = int(n_samples)
+    capacity = record_capacity(n_samples)
+    kernel, kind = _rollout_kernel(f"{name}_c{capacity}", prepare.serialize(), step.serialize(), capacity,
+                                   int(lanes), math_kind, vector_isa())
+    return (None, None) if kernel is None else (_for_record(kernel, name, n_samples), kind)
 
 
 @lru_cache(maxsize=32)
