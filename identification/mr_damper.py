@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from workbench.compile import compiled, evaluate
+from workbench.compile import evaluate
 from workbench.controllers.mr_inverse import (
     ForwardModelSettings,
     InverseModelSettings,
@@ -39,7 +39,13 @@ from workbench.controllers.mr_inverse import (
 )
 from workbench.errors import InputError, require_positive
 from workbench.io import UNIFORM_TOLERANCE
-from workbench.plants.mr_damper import PARAMETER_NAMES, PARAMETER_UNITS, LuGreDamperParameters, lugre_z_next
+from workbench.plants.mr_damper import (
+    PARAMETER_NAMES,
+    PARAMETER_UNITS,
+    LuGreDamperParameters,
+    lugre_z_next,
+)
+from workbench.simulation import compiled_discrete_rollout
 
 MIN_SAMPLES = 50
 
@@ -122,20 +128,13 @@ def _z_step(h: float) -> ca.Function:
 
 @lru_cache(maxsize=16)
 def _z_rollout(h: float, n: int) -> ca.Function:
-    step = _z_step(h)
-    acc = step.mapaccum("acc", n)
-    s0 = ca.MX.sym("s0", 2)
-    xdot = ca.MX.sym("xdot", 1, n)
-    a0 = ca.MX.sym("a0")
-    _, z = acc(s0, xdot, ca.repmat(a0, 1, n))
-    fun = ca.Function("mr_z_rollout", [s0, xdot, a0], [z])
-    return compiled(fun, key=f"{step.serialize()}|n={n}")
+    return compiled_discrete_rollout(_z_step(h), n, name="mr_z_rollout")
 
 
 def internal_state(xdot, a_0: float, h: float, z0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``z`` of eq. 4.6 (exact step) at each sample and its sensitivity ``dz/da_0``, from ``z0``."""
     xdot = np.asarray(xdot, dtype=float).ravel()
-    (z,) = evaluate(_z_rollout(float(h), xdot.size), np.array([z0, 0.0]), xdot.reshape(1, -1), float(a_0))
+    _, z = evaluate(_z_rollout(float(h), xdot.size), np.array([z0, 0.0]), xdot.reshape(1, -1), float(a_0))
     return z[0].copy(), z[1].copy()
 
 
@@ -362,11 +361,7 @@ def _recursive_forward_function(settings: ForwardModelSettings, h: float, n: int
     theta_next, z_next, a0_next, zeta_next, eps = update(s[:5], s[5], s[6], s[7], u[0], u[1], u[2])
     step = ca.Function("rec_forward_step", [s, u], [ca.vertcat(theta_next, z_next, a0_next, zeta_next),
                                                     ca.vertcat(s[5], eps)])
-    acc = step.mapaccum("acc", n)
-    s0 = ca.MX.sym("s0", 8)
-    us = ca.MX.sym("u", 3, n)
-    states, y = acc(s0, us)
-    return compiled(ca.Function("mr_recursive_forward", [s0, us], [states, y]), key=f"{step.serialize()}|n={n}")
+    return compiled_discrete_rollout(step, n, name="mr_recursive_forward")
 
 
 def recursive_forward(data: DamperData, settings: ForwardModelSettings | None = None) -> RecursiveForwardRun:
@@ -477,11 +472,7 @@ def _recursive_inverse_function(settings: InverseModelSettings, h: float, n: int
     z_next = lugre_z_next(s[k + 1], u[0], settings.a_0, h)
     step = ca.Function("rec_inverse_step", [s, u], [ca.vertcat(theta_next, delta_next, z_next, s[k + 2] + h),
                                                     ca.vertcat(s[k + 1], eps_n)])
-    acc = step.mapaccum("acc", n)
-    s0 = ca.MX.sym("s0", k + 3)
-    us = ca.MX.sym("u", 3, n)
-    states, y = acc(s0, us)
-    return compiled(ca.Function("mr_recursive_inverse", [s0, us], [states, y]), key=f"{step.serialize()}|n={n}")
+    return compiled_discrete_rollout(step, n, name="mr_recursive_inverse")
 
 
 def recursive_inverse(data: DamperData, settings: InverseModelSettings | None = None) -> RecursiveInverseRun:

@@ -243,6 +243,28 @@ def test_discrete_rollout_matches_numpy_loop():
     assert roll.name_in() == ["x0", "u", "p"] and roll.name_out() == ["x_next"]
 
 
+def test_discrete_rollout_of_a_step_without_parameters_and_its_compiled_form():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 2)
+    step = ca.Function("law", [x, u], [ca.vertcat(0.9 * x[0] + u[0], x[1] - 0.2 * x[0] * u[1]), x[0] + x[1]],
+                       ["x", "u"], ["x_next", "y"])
+    n = 50
+    rng = np.random.default_rng(3)
+    u_vals = rng.standard_normal((2, n))
+    roll = discrete_rollout(step, n, name="law_rollout")
+    assert roll.name_in() == ["x0", "u"] and roll.name_out() == ["x_next", "y"]
+    xs, ys = (np.array(v) for v in roll([0.3, -0.4], u_vals))
+    xk = np.array([0.3, -0.4])
+    for k in range(n):
+        np.testing.assert_allclose(ys[0, k], xk[0] + xk[1], rtol=1e-14)
+        xk = np.array([0.9 * xk[0] + u_vals[0, k], xk[1] - 0.2 * xk[0] * u_vals[1, k]])
+        np.testing.assert_allclose(xs[:, k], xk, rtol=1e-14, atol=1e-15)
+    fast = simulation.compiled_discrete_rollout(step, n, name="law_rollout")
+    for ours, reference in zip(fast([0.3, -0.4], u_vals), roll([0.3, -0.4], u_vals)):
+        np.testing.assert_array_equal(np.array(ours), np.array(reference))
+    with pytest.raises(ValueError, match="takes \\(x, u\\) or \\(x, u, p\\)"):
+        discrete_rollout(ca.Function("one", [x], [x]), n)
+
+
 def test_discrete_rollout_maps_secondary_outputs():
     """Second output ``g(x_k, u_k)`` is evaluated with the state before the update at each sample."""
     x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p", 2)

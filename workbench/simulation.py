@@ -235,25 +235,42 @@ def simulate(
 
 
 def discrete_rollout(step: ca.Function, n_samples: int, name: str = "rollout") -> ca.Function:
-    """Unroll a discrete-time step ``(x, u, p) -> (x_next, ...)`` over ``n_samples`` samples.
+    """Unroll a discrete-time step ``(x, u, p) -> (x_next, ...)`` (or ``(x, u) -> ...``) over ``n_samples`` samples.
 
-    For hybrid models (stick-slip friction, MR dampers) whose step is itself a discrete-time map.
-    The first output is accumulated; ``u`` is ``nu x N`` and ``p`` is broadcast.
+    For hybrid models (stick-slip friction, MR dampers) and adaptive laws whose step is itself a
+    discrete-time map. The first output is accumulated; ``u`` is ``nu x N`` and ``p``, where the step
+    has one, is broadcast.
 
     Returns
     -------
     casadi.Function
-        ``(x0, u, p) -> (x_next (nx x N), ...)``.
+        ``(x0, u, p) -> (x_next (nx x N), ...)``, or ``(x0, u) -> ...`` for a two-input step.
     """
+    if step.n_in() not in (2, 3):
+        raise ValueError(f"{step.name()}: a step takes (x, u) or (x, u, p), got {step.n_in()} inputs")
     n = int(n_samples)
     rollout = step.mapaccum(name, n)
     x0 = ca.MX.sym("x0", step.size1_in(0))
     u = ca.MX.sym("u", step.size1_in(1), n)
-    p = ca.MX.sym("p", step.size1_in(2))
-    outs = rollout(x0, u, ca.repmat(p, 1, n))
+    inputs, names = [x0, u], ["x0", "u"]
+    if step.n_in() == 3:
+        inputs.append(ca.MX.sym("p", step.size1_in(2)))
+        names.append("p")
+    outs = rollout(*inputs[:2], *[ca.repmat(p, 1, n) for p in inputs[2:]])
     outs = outs if isinstance(outs, (list, tuple)) else [outs]
-    return ca.Function(name, [x0, u, p], list(outs), ["x0", "u", "p"],
-                       [step.name_out(i) for i in range(step.n_out())])
+    return ca.Function(name, inputs, list(outs), names, [step.name_out(i) for i in range(step.n_out())])
+
+
+def compiled_discrete_rollout(step: ca.Function, n_samples: int, name: str = "rollout",
+                              flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """:func:`discrete_rollout`, compiled to C (:func:`workbench.compile.compiled`).
+
+    The cache key is the one-sample rollout's serialised form and the sample count, not the
+    megabytes of the whole unrolled Function; it changes whenever the step or the wrapper does.
+    """
+    n = int(n_samples)
+    one_sample = discrete_rollout(step, 1, name=name).serialize()
+    return compiled(discrete_rollout(step, n, name=name), flags=flags, key=f"{one_sample}|n={n}")
 
 
 def chunked_rollout(step: ca.Function, n_chunks: int, chunk: int = 1000, name: str = "rollout") -> ca.Function:

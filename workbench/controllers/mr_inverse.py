@@ -721,7 +721,8 @@ def simulate_damper_law(law, damper, force_desired, xdot, h: float = 1e-3, compi
     the suspension loop. ``compile=False`` evaluates in CasADi's virtual machine (no C compiler run: for
     one-off records the compilation, ~1 s, costs more than it saves).
     """
-    from workbench.compile import compiled, evaluate
+    from workbench.compile import evaluate
+    from workbench.simulation import compiled_discrete_rollout, discrete_rollout
 
     xdot = np.asarray(xdot, dtype=float).ravel()
     force_desired = np.broadcast_to(np.asarray(force_desired, dtype=float), xdot.shape).astype(float)
@@ -730,13 +731,8 @@ def simulate_damper_law(law, damper, force_desired, xdot, h: float = 1e-3, compi
     h = require_positive("h", h, "s")
     step = _law_damper_step(law, damper, h)
     n = xdot.size
-    acc = step.mapaccum("acc", n)
-    x0 = ca.MX.sym("x0", step.size1_in(0))
-    u = ca.MX.sym("u", 2, n)
-    x_next, y = acc(x0, u)
-    fun = ca.Function("damper_law_rollout", [x0, u], [x_next, y])
-    if compile:
-        fun = compiled(fun, key=f"{step.serialize()}|n={n}")
+    fun = compiled_discrete_rollout(step, n, "damper_law_rollout") if compile else discrete_rollout(
+        step, n, "damper_law_rollout")
     x_init = np.concatenate([law.initial_state(), damper.initial_state(), [0.0]])
     x_next, y = evaluate(fun, x_init, np.vstack([force_desired, xdot]))
     return DamperLawRun(t=np.arange(n) * h, xdot=xdot, force_desired=force_desired, voltage=y[0], force=y[1],

@@ -66,11 +66,11 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from workbench.compile import compiled, evaluate
+from workbench.compile import evaluate
 from workbench.errors import InputError, require_nonnegative, require_positive
 from workbench.plants.base import StateSpaceModel
 from workbench.plants.stribeck import THESIS_STRIBECK, TINY_SPEED, StribeckParameters, stribeck
-from workbench.simulation import SimulationResult, discrete_rollout, simulate
+from workbench.simulation import SimulationResult, compiled_discrete_rollout, simulate
 
 MAX_BLOCKS = 10
 ALPHA_SUM_TOLERANCE = 1e-6
@@ -444,10 +444,7 @@ the same bits."""
 
 
 def _compiled_rollout(step: ca.Function, n_samples: int, name: str) -> ca.Function:
-    n = _require_count("n_samples", n_samples)
-    fun = discrete_rollout(step, n, name=name)
-    one_sample = discrete_rollout(step, 1, name=name).serialize()
-    return compiled(fun, flags=ROLLOUT_FLAGS, key=f"{one_sample}|n={n}")
+    return compiled_discrete_rollout(step, _require_count("n_samples", n_samples), name, ROLLOUT_FLAGS)
 
 
 @lru_cache(maxsize=32)
