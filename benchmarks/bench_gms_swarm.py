@@ -77,7 +77,7 @@ from workbench import lanes  # noqa: E402
 from workbench.compile import cache_dir, evaluate  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, gms_mass_rollout, simulate_gms_mass  # noqa: E402
 
-from identification.gms import lane_swarm_kernel, search_bounds, share_calls, swarm_cost  # noqa: E402
+from identification.gms import lane_swarm_kernel, search_bounds, share_plan, swarm_cost  # noqa: E402
 
 SWARM_COST = "identification.gms.swarm_cost"
 _swarm_cost = swarm_cost
@@ -271,8 +271,8 @@ def main() -> int:
     scalar_fun = scalar_swarm_cost(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES)
     scalar_serial = scalar_swarm_cost(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps, PARTICLES, "serial")
     _, math_kind = lane_swarm_kernel(BLOCKS, SETTINGS.Ts, n, SETTINGS.substeps)
-    share = -(-PARTICLES // 2)
-    plan = [g * lanes.lane_width() for g in share_calls(share, lanes.lane_width())] if math_kind else []
+    _, share, calls = share_plan(PARTICLES, "thread", lanes.lane_width())
+    plan = [g * lanes.lane_width() for g in calls] if math_kind else []
 
     # ---- agreement ------------------------------------------------------------------------------
     gms_p = THESIS_GMS.vector().tolist()

@@ -105,11 +105,11 @@ def prebuild_swarm_costs(block_counts, Ts: float, n: int, substeps: int, particl
     if not lanes_enabled():
         return
     width = lane_width()
-    share = -(-particles // (2 if parallelization == "thread" else 1))
+    _, _, calls = share_plan(particles, parallelization, width)
     kernels = []
     for b in dict.fromkeys(block_counts):
         prepare, cost_step = _lane_swarm_parts(b, Ts, substeps)
-        for groups in sorted(set(share_calls(share, width))):
+        for groups in sorted(set(calls)):
             lanes = groups * width
             kernels.append((f"gms_swarm_lanes{lanes}", prepare, cost_step, n, lanes))
     prebuild_rollout_costs(kernels)
@@ -127,14 +127,19 @@ def share_calls(share: int, width: int) -> list[int]:
     return calls
 
 
+def share_plan(particles: int, parallelization: str, width: int) -> tuple[int, int, list[int]]:
+    """Threads, particles per thread (the share) and vector groups per kernel call of the share."""
+    threads = 2 if parallelization == "thread" else 1
+    share = -(-particles // threads)
+    return threads, share, share_calls(share, width)
+
+
 def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int, parallelization: str,
                      width: int) -> ca.Function | None:
     """The swarm split evenly over the threads, each share in calls of the lane kernel (see
     :func:`share_calls`), padded with copies of the share's last particle; None if a kernel fails."""
     dim = 5 + 2 * n_blocks
-    threads = 2 if parallelization == "thread" else 1
-    share = -(-particles // threads)
-    calls = share_calls(share, width)
+    threads, share, calls = share_plan(particles, parallelization, width)
     if len(set(calls)) > 1:
         prebuild_swarm_costs([n_blocks], Ts, n, substeps, particles, parallelization)
     kernels = {}

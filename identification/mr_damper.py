@@ -38,7 +38,7 @@ from workbench.controllers.mr_inverse import (
     theta_m_to_physical,
 )
 from workbench.errors import InputError, require_positive
-from workbench.io import UNIFORM_TOLERANCE
+from workbench.io import sampling_interval
 from workbench.plants.mr_damper import (
     PARAMETER_NAMES,
     PARAMETER_UNITS,
@@ -92,16 +92,7 @@ def damper_data(t, x, v, F, velocity: str = "forward") -> DamperData:
         if not np.all(np.isfinite(a)):
             k = int(np.flatnonzero(~np.isfinite(a))[0])
             raise InputError(f"data: column {name} has a NaN or inf value at sample {k + 1}")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        k = int(np.flatnonzero(dt <= 0)[0])
-        raise InputError(f"data: column t is not increasing after sample {k + 1} ({t[k]} then {t[k + 1]})")
-    h = float(np.median(dt))
-    deviation = np.abs(dt - h) / h
-    if np.any(deviation > UNIFORM_TOLERANCE + 1e-9 * abs(t).max() / h):
-        k = int(np.argmax(deviation))
-        raise InputError(f"data: column t is not uniformly sampled (interval {dt[k]:.6g} s after sample {k + 1}, "
-                         f"median {h:.6g} s)")
+    h = sampling_interval(t)
     if velocity == "forward":
         data = DamperData(h=h, xdot=np.diff(x) / h, voltage=v[:-1], force=F[:-1])
     elif velocity == "central":

@@ -47,7 +47,7 @@ from identification.gms_fisher import stick_slip_force  # noqa: E402
 from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, theta_of  # noqa: E402
 from identification.pso import PSOSettings  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
-from studies.gms_pso import GMSPSOSettings, force_record  # noqa: E402
+from studies.gms_pso import GMSPSOSettings, force_record, measured_record  # noqa: E402
 from workbench.errors import InputError  # noqa: E402
 from workbench.experiment import ExperimentData  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, GMSParameters, simulate_gms_mass  # noqa: E402
@@ -232,9 +232,7 @@ def _record(context: StudyContext, settings: GMSBlockCountSettings, kind: str):
     else:
         u = force_record(context.rng(10), settings.random_force)
         Ts, noise_rng = settings.random_force.Ts, context.rng(11)
-    truth = simulate_gms_mass(THESIS_GMS, settings.mass, u, Ts, settings.substeps)
-    v = truth.v + settings.noise_std * noise_rng.standard_normal(u.size)
-    return ExperimentData(truth.t, u, v, Ts), truth, float(np.mean((v - truth.v) ** 2))
+    return measured_record(u, Ts, settings.mass, settings.substeps, settings.noise_std, noise_rng)
 
 
 def _hybrid_cost(params: GMSParameters, data: ExperimentData, mass: float, substeps: int) -> float:

@@ -89,17 +89,31 @@ def force_record(rng: np.random.Generator, settings: GMSPSOSettings) -> np.ndarr
     return np.repeat(np.where(rng.random(levels) < 0.5, large, small), hold)[:n]
 
 
+def measured_record(u: np.ndarray, Ts: float, mass: float, substeps: int, noise_std: float,
+                    rng: np.random.Generator):
+    """The thesis' GMS mass (eq. 5.1-5.4) driven by ``u``, its velocity measured with white noise (Fig. 5.8).
+
+    Returns
+    -------
+    (ExperimentData, GMSMassResult, float)
+        The record (``y`` the measured velocity), the noise-free simulation, and the cost eq. 5.71 of
+        the true model on it, ``mean((v_measured - v_true)^2)`` (the noise floor).
+    """
+    truth = simulate_gms_mass(THESIS_GMS, mass, u, Ts, substeps)
+    v = truth.v + noise_std * rng.standard_normal(u.size)
+    return ExperimentData(truth.t, u, v, Ts), truth, float(np.mean((v - truth.v) ** 2))
+
+
 def run(context: StudyContext) -> dict:
     """PSO for every block count on one record; Table 5.1, Fig. 5.8, Fig. 5.9."""
     settings = QUICK if context.quick else GMSPSOSettings()
     rng = context.rng(0)
     u = force_record(rng, settings)
-    truth = simulate_gms_mass(THESIS_GMS, settings.mass, u, settings.Ts, settings.substeps)
-    v = truth.v + settings.noise_std * rng.standard_normal(u.size)
+    data, truth, true_cost = measured_record(u, settings.Ts, settings.mass, settings.substeps, settings.noise_std, rng)
+    v = data.y
     n = u.size
     true_theta = np.concatenate([[THESIS_GMS.C], THESIS_GMS.stribeck.vector()[:2], [np.log10(THESIS_GMS.stribeck.V_S)],
                                  [THESIS_GMS.stribeck.sigma_S], THESIS_GMS.alpha, np.log10(THESIS_GMS.k)])
-    data = ExperimentData(truth.t, u, v, settings.Ts)
     fits = identify_gms(data, settings.mass, settings.block_counts, context.rng(1), settings.swarm, settings.substeps,
                         progress=lambda b, J: context.progress(f"{b} block(s): best J {J:.3e} after "
                                                                f"{settings.swarm.iterations} iterations"))
@@ -108,7 +122,6 @@ def run(context: StudyContext) -> dict:
     for b, result in results.items():
         context.recording.log_series(f"gms_pso/J_per_iteration/blocks_{b}", np.arange(result.history.size),
                                      result.history, names=["best J"], timeline="iteration")
-    true_cost = float(np.mean((v - truth.v) ** 2))
     floor = float(evaluate(swarm_cost(4, settings.Ts, n, settings.substeps, settings.swarm.particles),
                            np.tile(true_theta, (settings.swarm.particles, 1)).T, settings.mass, u[None, :],
                            v[None, :])[0].ravel()[0])

@@ -33,8 +33,7 @@ from identification.gms_fisher import identifiability, stick_slip_force  # noqa:
 from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, polish_gms, smoothing_gap  # noqa: E402
 from identification.pso import PSOSettings  # noqa: E402
 from studies._common import StudyContext, cell, check  # noqa: E402
-from studies.gms_pso import THESIS_TABLE_5_1  # noqa: E402
-from workbench.experiment import ExperimentData  # noqa: E402
+from studies.gms_pso import THESIS_TABLE_5_1, measured_record  # noqa: E402
 from workbench.plants.friction import THESIS_GMS, simulate_gms_mass  # noqa: E402
 
 METHODS = ("PSO", "NLP", "PSO+NLP", "NLP (IPOPT)")
@@ -113,10 +112,9 @@ def run(context: StudyContext) -> dict:
     settings = QUICK if context.quick else PSOvsNLPSettings()
     u = stick_slip_force(context.rng(0), settings.duration, settings.Ts, settings.amplitude, settings.push_time,
                          settings.rest_time)
-    truth = simulate_gms_mass(THESIS_GMS, settings.mass, u, settings.Ts, settings.substeps)
-    v = truth.v + settings.noise_std * context.rng(1).standard_normal(u.size)
-    data = ExperimentData(truth.t, u, v, settings.Ts)
-    floor = float(np.mean((v - truth.v) ** 2))
+    data, truth, floor = measured_record(u, settings.Ts, settings.mass, settings.substeps, settings.noise_std,
+                                         context.rng(1))
+    v = data.y
     gaps = smoothing_gap(THESIS_GMS, settings.mass, u, settings.Ts, settings.nlp.schedule, settings.substeps)
     closest = min(gaps, key=gaps.get)
     gap = gaps[closest]

@@ -198,6 +198,7 @@ def test_disabled_lanes_fall_back_to_the_scalar_swarm_cost(monkeypatch):
     assert not lanes.enabled()
     assert lanes.lane_function(_ops_function()) == (None, None)
     u, v, swarm = _stick_slip_record(n=500)
+    assert lane_swarm_kernel(2, 1e-3, u.size, 10) == (None, None)
     fallback = evaluate(swarm_cost(2, 1e-3, u.size, 10, 3), swarm[:3, :9].T, 1.0, u[None, :], v[None, :])[0]
     scalar = evaluate(swarm_cost(2, 1e-3, u.size, 10, 3, implementation="scalar"), swarm[:3, :9].T, 1.0,
                       u[None, :], v[None, :])[0]

@@ -98,17 +98,23 @@ def load_csv(path, columns: tuple[str, ...] = REQUIRED_COLUMNS, min_samples: int
     path = Path(path)
     if t.size < max(min_samples, 2):
         raise InputError(f"data: {path.name} has {t.size} samples, need at least {max(min_samples, 2)}")
+    return ExperimentData(t=t, u=u, y=y, Ts=sampling_interval(t), meta={"source": str(path)})
+
+
+def sampling_interval(t: np.ndarray) -> float:
+    """The median interval (s) of a time column, or an :class:`InputError` where ``t`` does not increase
+    or is not uniformly sampled (within ``UNIFORM_TOLERANCE`` of the median)."""
     dt = np.diff(t)
     if np.any(dt <= 0):
         k = int(np.flatnonzero(dt <= 0)[0])
         raise InputError(f"data: column t is not increasing after sample {k + 1} ({t[k]} then {t[k + 1]})")
     Ts = float(np.median(dt))
     deviation = np.abs(dt - Ts) / Ts
-    if np.any(deviation > UNIFORM_TOLERANCE + 1e-9 * t.max() / Ts):
+    if np.any(deviation > UNIFORM_TOLERANCE + 1e-9 * np.abs(t).max() / Ts):
         k = int(np.argmax(deviation))
         raise InputError(f"data: column t is not uniformly sampled (interval {dt[k]:.6g} s after sample {k + 1}, "
                          f"median {Ts:.6g} s); resample the record first")
-    return ExperimentData(t=t, u=u, y=y, Ts=Ts, meta={"source": str(path)})
+    return Ts
 
 
 def write_csv(path, data: ExperimentData) -> None:

@@ -183,7 +183,6 @@ def work_names(fun: ca.Function, work: str = "w") -> str:
 _POLY = r"""
 /* exp and log on vd, branch-free: fdlibm's e_exp.c / e_log.c (Sun Microsystems, 1993/2004) polynomials */
 static const double FD_MAGIC = 0x1.8p52;
-static inline vl v_bits(vd a) { return (vl)a; }
 static inline __attribute__((always_inline)) vd v_exp(vd x) {
   const vd MAGIC = bcast(FD_MAGIC);
   vd xc = sel(x > bcast(709.782712893383973096), bcast(709.782712893383973096), x);
@@ -522,13 +521,12 @@ def prebuild_rollout_costs(kernels, math_kind: str = "auto", workers: int | None
     kind = _kinds(math_kind)[0]
     jobs = []
     for name, prepare, step, n_samples, lanes in kernels:
-        groups = (int(lanes) or 2 * width) // width
-        capacity = record_capacity(n_samples)
+        c_name, capacity, groups = _rollout_plan(name, n_samples, lanes, isa)
         try:
-            source = rollout_cost_source(f"{name}_c{capacity}", prepare, step, capacity, width, groups, abi, kind)
+            source = rollout_cost_source(c_name, prepare, step, capacity, width, groups, abi, kind)
         except NotImplementedError:
             continue
-        jobs.append((source, f"{name}_c{capacity}", *_build_args(kind, isa)))
+        jobs.append((source, c_name, *_build_args(kind, isa)))
 
     def build(job):
         try:
@@ -545,16 +543,22 @@ def _check_math(math_kind: str) -> None:
         raise ValueError(f"math_kind: 'auto', 'mvec', 'poly' or 'libm', got {math_kind!r}")
 
 
-@lru_cache(maxsize=32)
-def _rollout_kernel(name: str, prepare_text: str, step_text: str, capacity: int, lanes: int, math_kind: str,
-                    isa: str):
-    prepare, step = ca.Function.deserialize(prepare_text), ca.Function.deserialize(step_text)
+def _rollout_plan(name: str, n_samples: int, lanes: int, isa: str) -> tuple[str, int, int]:
+    """C name, record capacity and register groups of a rollout kernel (``lanes`` 0: two registers)."""
     width = _HARDWARE[isa][0]
-    lanes = lanes or 2 * width
+    lanes = int(lanes) or 2 * width
     if lanes % width:
         raise ValueError(f"lanes: must be a multiple of the vector width {width} ({isa}), got {lanes}")
-    return _load(name, lambda w, abi, kind: rollout_cost_source(name, prepare, step, capacity, w, lanes // w, abi,
-                                                                 kind), math_kind, isa)
+    capacity = record_capacity(n_samples)
+    return f"{name}_c{capacity}", capacity, lanes // width
+
+
+@lru_cache(maxsize=32)
+def _rollout_kernel(c_name: str, prepare_text: str, step_text: str, capacity: int, groups: int, math_kind: str,
+                    isa: str):
+    prepare, step = ca.Function.deserialize(prepare_text), ca.Function.deserialize(step_text)
+    return _load(c_name, lambda w, abi, kind: rollout_cost_source(c_name, prepare, step, capacity, w, groups, abi,
+                                                                   kind), math_kind, isa)
 
 
 def _for_record(kernel: ca.Function, name: str, n_samples: int) -> ca.Function:
@@ -599,11 +603,10 @@ def lane_rollout_cost(name: str, prepare: ca.Function, step: ca.Function, n_samp
     _check_math(math_kind)
     if not enabled():
         return None, None
-    n_samples = int(n_samples)
-    capacity = record_capacity(n_samples)
-    kernel, kind = _rollout_kernel(f"{name}_c{capacity}", prepare.serialize(), step.serialize(), capacity,
-                                   int(lanes), math_kind, vector_isa())
-    return (None, None) if kernel is None else (_for_record(kernel, name, n_samples), kind)
+    isa = vector_isa()
+    c_name, capacity, groups = _rollout_plan(name, n_samples, lanes, isa)
+    kernel, kind = _rollout_kernel(c_name, prepare.serialize(), step.serialize(), capacity, groups, math_kind, isa)
+    return (None, None) if kernel is None else (_for_record(kernel, name, int(n_samples)), kind)
 
 
 @lru_cache(maxsize=32)
