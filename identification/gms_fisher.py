@@ -287,6 +287,7 @@ def sensitivity_comparison(params: GMSParameters, mass: float, u, Ts: float, eps
     import casadi as ca
 
     from workbench.plants.friction import gms_mass_rollout, gms_mass_step
+    from workbench.simulation import discrete_rollout
 
     u = np.asarray(u, dtype=float).ravel()
     n = params.n_blocks
@@ -296,7 +297,7 @@ def sensitivity_comparison(params: GMSParameters, mass: float, u, Ts: float, eps
     velocity = lambda p: evaluate(rollout, x0, u[None, :], p)[1][0]  # noqa: E731
     step = gms_mass_step(n, float(Ts), int(substeps))
     p_sym = ca.MX.sym("p", p0.size)
-    _, y = step.mapaccum("hybrid_ad", u.size)(ca.DM(x0), ca.DM(u[None, :]), ca.repmat(p_sym, 1, u.size))
+    _, y = discrete_rollout(step, u.size, "hybrid_ad")(ca.DM(x0), ca.DM(u[None, :]), p_sym)
     hybrid_ad = np.array(ca.Function("hybrid_ad", [p_sym], [ca.jacobian(y[0, :].T, p_sym)])(p0))[:, 1:]
     _, smoothed = sensitivities(params, mass, u, Ts, eps, substeps)
     names = params.names()
