@@ -73,7 +73,7 @@ REGISTRY: dict[str, StudyInfo] = {
             name="gms-pso",
             title="Particle-swarm identification of the GMS friction model for 1 to 6 elementary blocks",
             regenerates=("Table 5.1", "Fig 5.8", "Fig 5.9"),
-            runtime_full="~30 s",
+            runtime_full="~10 s (~30 s the first time: gcc)",
             runtime_quick="~5 s",
             module="studies.gms_pso",
         ),
@@ -109,7 +109,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="GMS identification compared: particle swarm, multi-start smoothed NLP with exact sensitivities, "
                   "and PSO-seeded NLP, scored on the hybrid model over several seeds",
             regenerates=("Table 5.1 (PSO estimates beside NLP and PSO+NLP)",),
-            runtime_full="~85 s",
+            runtime_full="~75 s",
             runtime_quick="~10 s",
             module="studies.pso_vs_nlp",
         ),
@@ -136,7 +136,7 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Choosing the number of GMS blocks from the best cost: thesis swarm, multi-start NLP and nested "
                   "NLP against the noise floor for 1 to 6 blocks, stick-slip and random-force records",
             regenerates=("Fig 5.9a (block-count choice)",),
-            runtime_full="~55 s",
+            runtime_full="~70 s",
             runtime_quick="~10 s",
             module="studies.gms_block_count",
         ),
