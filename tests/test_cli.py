@@ -9,6 +9,7 @@ import pytest
 
 from studies import REGISTRY
 from workbench.cli import main
+from workbench.errors import EXIT_INTERNAL
 from workbench.experiment import SensorSettings, VirtualECP205
 from workbench.io import write_csv
 from workbench.plants.torsional import THESIS_RATIO_1_1, TwoMassParameters
@@ -88,8 +89,8 @@ def test_failed_rerun_keeps_the_previous_result(tmp_path, monkeypatch):
         raise RuntimeError("interrupted")
 
     monkeypatch.setattr(studies.pem, "run", broken)
-    with pytest.raises(RuntimeError):
-        main(["reproduce", "pem", "--quick", "--out", str(tmp_path)])
+    monkeypatch.setenv("WORKBENCH_LOG_DIR", str(tmp_path.parent / "crash-logs"))
+    assert main(["reproduce", "pem", "--quick", "--out", str(tmp_path)]) == EXIT_INTERNAL
     assert (tmp_path / "pem" / "result.json").read_bytes() == before
     assert not (tmp_path / "pem" / "half.png").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["pem"]

@@ -65,12 +65,12 @@ def test_record_that_never_reverses_or_lacks_v(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("plant, flags, fragment", [
-    ("gms", ["--order", "3"], "--order applies to 'identify stribeck' only"),
-    ("gms", ["--initial", "J1=1"], "--initial applies to 'identify torsional' only"),
-    ("stribeck", ["--blocks", "3"], "--blocks applies to 'identify gms' only"),
-    ("torsional", ["--mass", "2"], "--mass applies to 'identify gms' only"),
-    ("stribeck", ["--solver", "ipopt"], "--solver applies to 'identify gms' only"),
-    ("torsional", ["--method", "nlp"], "--method applies to 'identify gms' only"),
+    ("gms", ["--order", "3"], "--order belongs to 'identify stribeck'"),
+    ("gms", ["--initial", "J1=1"], "--initial belongs to 'identify torsional'"),
+    ("stribeck", ["--blocks", "3"], "--blocks belongs to 'identify gms'"),
+    ("torsional", ["--mass", "2"], "--mass belongs to 'identify gms'"),
+    ("stribeck", ["--solver", "ipopt"], "--solver belongs to 'identify gms'"),
+    ("torsional", ["--method", "nlp"], "--method belongs to 'identify gms'"),
 ])
 def test_flags_of_another_plant_are_rejected(record, tmp_path, plant, flags, fragment, capsys):
     out = tmp_path / "x.json"

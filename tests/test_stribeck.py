@@ -188,7 +188,7 @@ def test_cli_fits_and_writes_json(tmp_path, capsys):
     (None, ["--range", "3e-3:1e-3"], "VMIN must be below VMAX"),
     (None, ["--range", "1:2"], "no samples"),
     ("v,f\n0,1\n0,1.1\n0,0.9\n0,1\n0,1\n", [], "never leave zero"),
-    (None, ["--initial", "J1=1"], "identify torsional' only"),
+    (None, ["--initial", "J1=1"], "--initial belongs to 'identify torsional'"),
 ])
 def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, content, extra, message):
     csv_path = _curve_csv(tmp_path) if content is None else _write(tmp_path / "bad.csv", content)

@@ -33,3 +33,16 @@ def require_nonnegative(name: str, value: float, unit: str = "") -> float:
         suffix = f" {unit}" if unit else ""
         raise InputError(f"{name} must be a finite number >= 0{suffix}, got {value!r}")
     return number
+
+
+# Exit codes of the ``workbench`` command (README, "Exit codes").
+EXIT_OK = 0  # success, and the result validated
+EXIT_NOT_VALIDATED = 1  # a result exists but is not validated, or the solver did not converge
+EXIT_BAD_INPUT = 2  # bad input: one line naming the field, nothing written
+EXIT_INTERNAL = 70  # an internal error (BSD sysexits' EX_SOFTWARE); the traceback goes to a log file
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+
+
+class Terminated(BaseException):
+    """Raised in the main thread when the process receives SIGTERM, so cleanup runs as for Ctrl-C."""

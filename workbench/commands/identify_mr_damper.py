@@ -13,15 +13,24 @@ HELP = "LuGre-type MR damper (eq. 4.5-4.6) by batch least squares from a t (s), 
 COLUMNS = ("t", "x", "v", "F")
 
 
+def configure(parser) -> None:
+    """Flags of ``identify mr-damper``."""
+    from pathlib import Path
+
+    parser.add_argument("--data", type=Path, required=True,
+                        help="CSV with columns t (s), x (damper displacement, m), v (voltage, V), F (force, N)")
+    parser.add_argument("--json", type=Path, help="write the estimates as JSON here")
+
+
 def run(args) -> int:
     """Identify, print the estimates, write ``--json``; bad input raises :class:`InputError` (exit 2)."""
     from identification.mr_damper import batch_least_squares, damper_data
-    from workbench.cli import EXIT_FAILED, _write_json_atomically
-    from workbench.errors import InputError
+    from workbench.errors import EXIT_NOT_VALIDATED as EXIT_FAILED
+    from workbench.outputs import check_output, write_json_atomically
     from workbench.io import read_columns
 
-    if args.json is not None and args.json.is_dir():
-        raise InputError(f"--json: {str(args.json)!r} is a folder; give a file name")
+    if args.json is not None:
+        check_output(args.json, "--json", [args.data])
     t, x, v, F = read_columns(args.data, COLUMNS)
     data = damper_data(t, x, v, F)
     fit = batch_least_squares(data)
@@ -33,6 +42,6 @@ def run(args) -> int:
     payload = {"method": "batch least squares, variable projection over a_0", "samples": int(t.size),
                "h": data.h, **fit.to_json()}
     if args.json is not None:
-        _write_json_atomically(args.json, payload)
+        write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
     return 0 if fit.success else EXIT_FAILED

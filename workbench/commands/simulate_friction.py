@@ -85,7 +85,7 @@ def _gains(text: str) -> dict:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Flags of ``workbench simulate friction``."""
-    from workbench.cli import _seed
+    from workbench.commands._argtypes import seed as _seed
 
     parser.add_argument("--controller", required=True, choices=CONTROLLERS,
                         help="adaptive (eq. 5.21-5.33 / 5.46-5.56), pd (eq. 5.76/5.78) or pid (eq. 5.79)")
@@ -128,7 +128,6 @@ def run(args) -> int:
 
     from identification.stribeck_fit import fit_polynomial
     from studies.friction_control import FrictionControlSettings, stribeck_reference
-    from workbench.cli import EXIT_FAILED, _write_json_atomically
     from workbench.controllers.friction_adaptive import (
         INITIAL_MASS,
         THESIS_INITIAL_BETA,
@@ -142,8 +141,12 @@ def run(args) -> int:
     from workbench.friction_loop import AdaptiveController, Plant, simulate_loop
     from workbench.plants.friction import THESIS_GMS
     from workbench.plants.stribeck import stribeck_curve
+    from workbench.errors import EXIT_NOT_VALIDATED as EXIT_FAILED
+    from workbench.outputs import check_output, write_json_atomically
     from workbench.trajectories import multisine_velocity
 
+    if args.json is not None:
+        check_output(args.json, "--json")
     study = FrictionControlSettings()
     h = study.Ts / study.substeps
     plant = Plant(THESIS_GMS, 1.0)
@@ -219,6 +222,6 @@ def run(args) -> int:
             print(f"  m-hat {est['m']:.4g} kg, k-hat " + ", ".join(f"{k:.4g}" for k in est["k"])
                   + " N/m, beta-hat " + ", ".join(f"{b:.4g}" for b in est["beta"]) + f", Delta-hat {est['Delta']:.3g}")
     if args.json is not None:
-        _write_json_atomically(args.json, payload)
+        write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
     return 0 if status == "ok" else EXIT_FAILED

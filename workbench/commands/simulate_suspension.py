@@ -44,7 +44,8 @@ def run(args) -> int:
     """Simulate, print the table, write the JSON; returns the exit code."""
     import numpy as np
 
-    from workbench.cli import EXIT_FAILED, _write_json_atomically
+    from workbench.errors import EXIT_NOT_VALIDATED as EXIT_FAILED
+    from workbench.outputs import check_output, write_json_atomically
     from workbench.errors import InputError
     from workbench.iso2631 import ONE_HOUR_LIMITS
     from workbench.plants.mr_damper import make_damper
@@ -52,6 +53,8 @@ def run(args) -> int:
     from workbench.road import RoadSettings, load_road, thesis_road
     from workbench.suspension import make_scheme, simulate_suspension
 
+    if args.json is not None:
+        check_output(args.json, "--json", [args.road])
     overrides = {} if args.v_max is None else {"v_max": args.v_max}
     if args.v_max is not None and not 0 < args.v_max < float("inf"):
         raise InputError(f"--v-max must be a finite positive voltage (V), got {args.v_max!r}")
@@ -78,7 +81,7 @@ def run(args) -> int:
         print(f"{name:>8} {value:15.4f} {summary['weighted_seat_acceleration'][name]:14.4f} "
               f"{1e3 * summary['deflection'][name]:14.3f} {ONE_HOUR_LIMITS.get(name, float('nan')):10.3f}")
     if args.json is not None:
-        _write_json_atomically(args.json, payload)
+        write_json_atomically(args.json, payload)
     if result.diverged:
         print(f"error: {result.message}")
         return EXIT_FAILED
