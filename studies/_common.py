@@ -12,6 +12,7 @@ import math
 import os
 import platform
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -204,14 +205,29 @@ def run_study(name: str, title: str, thesis_tables: list[str], run: Callable[[St
 
 
 def _replace_folder(new: Path, final: Path) -> None:
-    """Move ``new`` to ``final``; a previous ``final`` is removed only after the new one is in place."""
+    """Move ``new`` to ``final``; a previous ``final`` is removed only after the new one is in place.
+
+    Ctrl-C and SIGTERM are held back while the two renames run, so a signal never leaves the old
+    result moved away and the new one not yet in place.
+    """
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(new, 0o777 & ~umask)  # mkdtemp made it private
+    held = {signal.SIGINT, signal.SIGTERM}
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, held)
     old = None
-    if final.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
-        os.replace(final, old / final.name)
-    os.replace(new, final)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    try:
+        if final.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
+            os.replace(final, old / final.name)
+        try:
+            os.replace(new, final)
+        except BaseException:
+            if old is not None:  # put the previous result back
+                os.replace(old / final.name, final)
+                old.rmdir()
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)

@@ -25,6 +25,9 @@ from workbench.errors import InputError
 HELP = "simulate an adaptive / PD / PID friction controller on the GMS mass (thesis 5.6.3)"
 TRAJECTORIES = ("vstep", "pstep", "ramp")
 CONTROLLERS = ("adaptive", "pd", "pid")
+# Peak memory of a run: measured 0.48 GB at 100 s and 1.1 GB at 400 s simulated (h = 1e-4 s): ~210 B a step
+BASE_BYTES = 0.4 * 2**30
+BYTES_PER_STEP = 300.0
 
 
 def _nonnegative_float(flag: str):
@@ -142,6 +145,7 @@ def run(args) -> int:
     from workbench.plants.friction import THESIS_GMS
     from workbench.plants.stribeck import stribeck_curve
     from workbench.errors import EXIT_NOT_VALIDATED as EXIT_FAILED
+    from workbench.limits import available_memory, require_memory
     from workbench.outputs import check_output, write_json_atomically
     from workbench.trajectories import multisine_velocity
 
@@ -149,6 +153,10 @@ def run(args) -> int:
         check_output(args.json, "--json")
     study = FrictionControlSettings()
     h = study.Ts / study.substeps
+    simulated = args.duration + (args.adapt if args.controller == "adaptive" else 0.0)
+    require_memory("--duration", args.duration, BASE_BYTES + BYTES_PER_STEP * simulated / h,
+                   (0.8 * available_memory() - BASE_BYTES) * h / BYTES_PER_STEP - (simulated - args.duration),
+                   f"a run of {simulated:g} s simulated at h = {h:g} s", "s")
     plant = Plant(THESIS_GMS, 1.0)
     rng = np.random.default_rng(args.seed)
     mode = "velocity" if args.trajectory == "vstep" else "position"

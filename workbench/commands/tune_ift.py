@@ -18,6 +18,9 @@ from workbench.errors import InputError
 
 HELP = "tune a controller by iterative feedback tuning on a virtual rig"
 TUNE_MIN_DURATION = 1.0  # s: shortest experiment accepted (100 samples at Ts = 0.01 s)
+# Peak memory of a run: measured 2.3 GB at 6000 s and 18 GB at 24000 s of experiment (Ts = 0.01 s, warm cache)
+BASE_BYTES = 0.5 * 2**30
+BYTES_PER_SAMPLE = 8e3
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -122,6 +125,7 @@ def run(args) -> int:
     from workbench.controllers.two_dof import TwoDOFSettings
     from workbench.experiment import SensorSettings, VirtualECP205
     from workbench.errors import EXIT_NOT_VALIDATED
+    from workbench.limits import available_memory, require_memory
     from workbench.outputs import check_output, write_json_atomically
     from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters
 
@@ -129,6 +133,10 @@ def run(args) -> int:
         check_output(args.json, "--json", [args.plant])
     if args.duration < TUNE_MIN_DURATION:
         raise InputError(f"--duration must be at least {TUNE_MIN_DURATION:g} s, got {args.duration:g}")
+    samples_per_second = 1.0 / TwoDOFSettings().Ts
+    require_memory("--duration", args.duration, BASE_BYTES + BYTES_PER_SAMPLE * args.duration * samples_per_second,
+                   (0.8 * available_memory() - BASE_BYTES) / (BYTES_PER_SAMPLE * samples_per_second),
+                   f"an experiment of {args.duration:g} s", "s")
     truth = THESIS_PLANTS[args.ratio] if args.plant is None else _load_plant(args.plant)
     plant_label = f"thesis' {args.ratio} plant" if args.plant is None else f"plant of {args.plant}"
     rho0 = _initial_rho(args.initial, THESIS_INITIAL_RHO[args.ratio])
