@@ -195,3 +195,17 @@ def test_bad_arguments_name_the_problem(rng):
         AdaptiveController("force", thesis_initial_estimates())
     with pytest.raises(InputError, match="mass"):
         Plant(THESIS_GMS, 0.0)
+
+
+def test_a_long_run_in_segments_gives_the_numbers_of_one_rollout(monkeypatch):
+    import workbench.friction_loop as loop
+
+    rng = np.random.default_rng(4)
+    trajectory = velocity_steps(rng, 3.2, 1e-4, 4e-3, 1e-3, 0.5, 0.05)
+    controller = THESIS_PD_SETTINGS
+    whole = simulate_loop(Plant(THESIS_GMS, 1.0), controller, trajectory)
+    seen = []
+    monkeypatch.setattr(loop, "SEGMENT_CHUNKS", 1)
+    segmented = simulate_loop(Plant(THESIS_GMS, 1.0), controller, trajectory, progress=lambda d, t: seen.append((d, t)))
+    assert np.array_equal(whole.v, segmented.v) and np.array_equal(whole.final_state, segmented.final_state)
+    assert [round(d, 9) for d, _ in seen] == [1.0, 2.0, 3.0, 3.2] and all(t == pytest.approx(3.2) for _, t in seen)

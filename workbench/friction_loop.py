@@ -300,6 +300,8 @@ def loop_sample_function(plant_kind: str, n_plant_blocks: int, controller: str, 
 
 CHUNK = 1000
 """Samples per compiled chunk: a run is ``ceil(T / CHUNK)`` chained chunks (:func:`loop_rollout`)."""
+SEGMENT_CHUNKS = 60
+"""A run longer than this many chunks is evaluated in segments of it, chained from Python (same arithmetic)."""
 
 
 @lru_cache(maxsize=64)
@@ -333,8 +335,8 @@ def _reference_rows(trajectory: Trajectory, substeps: int, noise: np.ndarray, n_
 
 def simulate_loop(plant: Plant, controller, trajectory: Trajectory, *, Ts: float = 1e-3, substeps: int = 10,
                   noise_std: float = 0.0, rng: np.random.Generator | None = None, theta_ref=None,
-                  controller_state=None) -> LoopResult:
-    """Run the closed loop over ``trajectory`` as one compiled rollout.
+                  controller_state=None, progress=None) -> LoopResult:
+    """Run the closed loop over ``trajectory`` as one compiled rollout (segments of it for long runs).
 
     Parameters
     ----------
@@ -357,6 +359,9 @@ def simulate_loop(plant: Plant, controller, trajectory: Trajectory, *, Ts: float
         ``theta*`` for ``F_ref`` and ``V(t)`` (adaptive runs); without it ``V`` is None.
     controller_state : array_like, optional
         Initial controller state (e.g. the end of a previous run); default from ``controller``.
+    progress : callable, optional
+        ``progress(simulated_s, total_s)`` after each segment of a run longer than
+        :data:`SEGMENT_CHUNKS` chunks (the segments give the same numbers as one rollout).
 
     Returns
     -------
@@ -414,11 +419,25 @@ def simulate_loop(plant: Plant, controller, trajectory: Trajectory, *, Ts: float
                              f"values, got {c0.size}")
 
     n_chunks = -(-n // CHUNK)
-    fun = loop_rollout(plant.kind, n_plant_blocks, kind, N, order, Ts, substeps, n_chunks)
     x0 = np.concatenate([np.zeros(plant.n_states), c0])
     p = np.concatenate([plant.vector(), pc, ref])
-    with np.errstate(all="ignore"):
-        x_next, y = evaluate(fun, x0, _reference_rows(trajectory, substeps, noise, n_chunks * CHUNK), p)
+    if n_chunks <= SEGMENT_CHUNKS:
+        fun = loop_rollout(plant.kind, n_plant_blocks, kind, N, order, Ts, substeps, n_chunks)
+        with np.errstate(all="ignore"):
+            x_next, y = evaluate(fun, x0, _reference_rows(trajectory, substeps, noise, n_chunks * CHUNK), p)
+    else:  # a long run: segments of the same chunks, chained from Python (progress, Ctrl-C between segments)
+        segment = SEGMENT_CHUNKS * CHUNK
+        n_segments = -(-n // segment)
+        fun = loop_rollout(plant.kind, n_plant_blocks, kind, N, order, Ts, substeps, SEGMENT_CHUNKS)
+        rows = _reference_rows(trajectory, substeps, noise, n_segments * segment)
+        pieces, state = [], x0
+        for k in range(n_segments):
+            with np.errstate(all="ignore"):
+                pieces.append(evaluate(fun, state, rows[:, k * segment:(k + 1) * segment], p))
+            state = pieces[-1][0][:, -1]
+            if progress is not None:
+                progress(min((k + 1) * segment, n) * Ts, n * Ts)
+        x_next, y = (np.hstack([piece[i] for piece in pieces]) for i in range(2))
     x_next, y = x_next[:, :n], y[:, :n]
     states = np.hstack([x0[:, None], x_next[:, :-1]])
     idx = np.arange(n) * substeps

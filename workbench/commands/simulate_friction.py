@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -166,7 +167,8 @@ def run(args) -> int:
                 raise InputError(f"{flag} applies to --controller adaptive only")
     if args.controller == "pd" and args.ki not in (None, 0.0):
         raise InputError("--ki applies to --controller pid only (PD has k_I = 0)")
-    noise = {"noise_std": args.noise, "rng": rng} if args.noise > 0 else {}
+    loop_options = {"noise_std": args.noise, "rng": rng} if args.noise > 0 else {}
+    loop_options["progress"] = lambda done, total: print(f"simulated {done:g} of {total:g} s", file=sys.stderr)
     trajectory = _trajectory(args.trajectory, rng, args.duration, h)
     payload = {"controller": args.controller, "trajectory": args.trajectory, "seed": args.seed,
                "duration": args.duration, "noise_std": args.noise}
@@ -193,12 +195,12 @@ def run(args) -> int:
         if args.adapt > 0:
             pe = multisine_velocity(rng, args.adapt, h, study.pe_v_peak, study.pe_frequencies)
             adapted = simulate_loop(plant, AdaptiveController(mode, initial, settings), pe, theta_ref=theta_ref,
-                                    **noise)
+                                    **loop_options)
             if adapted.diverged:
                 status = f"diverged at t = {adapted.diverged_at:.4g} s of the adaptation run"
             estimates = adapted.estimates()
         result = (simulate_loop(plant, AdaptiveController(mode, estimates, settings), trajectory,
-                                theta_ref=theta_ref, **noise) if estimates is not None else None)
+                                theta_ref=theta_ref, **loop_options) if estimates is not None else None)
         if result is not None and result.diverged:
             status = f"diverged at t = {result.diverged_at:.4g} s of the tracking run"
         final = result.estimates() if result is not None else None
@@ -215,7 +217,7 @@ def run(args) -> int:
                             k_D=defaults.k_D if args.kd is None else args.kd)
         if args.controller == "pid" and gains.k_I <= 0:
             raise InputError("--ki must be > 0 for --controller pid (use --controller pd for k_I = 0)")
-        result = simulate_loop(plant, gains, trajectory, **noise)
+        result = simulate_loop(plant, gains, trajectory, **loop_options)
         status = f"diverged at t = {result.diverged_at:.4g} s" if result.diverged else "ok"
         payload["settings"] = {"k_P": gains.k_P, "k_I": gains.k_I, "k_D": gains.k_D}
         payload["final_estimates"] = None
