@@ -27,6 +27,8 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import casadi as ca
+import math
+
 import numpy as np
 
 from workbench.compile import compiled, evaluate
@@ -141,6 +143,8 @@ def _loop_filter_symbolic(settings: TwoDOFSettings, n: int, channels: int) -> ca
 def loop_spectral_radius(plant, k, settings: TwoDOFSettings) -> float:
     """Spectral radius of one sample of the feedback loop (plant ZOH, lead, delay, ``C_y``)."""
     A = np.array(_loop_step(settings)(np.asarray(plant, dtype=float), np.asarray(k, dtype=float)))
+    if not np.all(np.isfinite(A)):  # gains or a plant so large that one sample overflows: not a stable loop
+        return math.inf
     return float(np.max(np.abs(np.linalg.eigvals(A))))
 
 

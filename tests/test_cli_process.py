@@ -74,6 +74,10 @@ BAD_INPUT = [
     (["simulate", "friction", "--controller", "pd", "--trajectory", "vstep", "--duration", "1e9"], "--duration"),
     (["simulate", "friction", "--controller", "pd", "--trajectory", "vstep", "--json", "{f}"], "is a folder"),
     (["simulate", "suspension", "--controller", "passive-low", "--json", "{f}"], "is a folder"),
+    (["simulate", "suspension", "--controller", "lq", "--rms-velocity", "1e308"], "--rms-velocity"),
+    (["simulate", "suspension", "--controller", "skyhook", "--sprung-mass", "1e300"], "--sprung-mass"),
+    (["simulate", "friction", "--controller", "pd", "--trajectory", "vstep", "--kp", "abc"], "--kp"),
+    (["tune", "ift", "--ratio", "1:1", "--method", "thesis", "--initial", "KP=1e308"], "destabilises"),
     (["simulate", "suspension", "--controller", "passive-low", "--road", "{f}/road.csv", "--json", "{f}/road.csv"],
      "is the input file"),
 ]

@@ -32,7 +32,7 @@ def _road_csv(path, t, v):
 @pytest.mark.parametrize("flags, message", [
     (["--v-max", "0"], "v-max"),
     (["--v-max", "-1"], "v-max"),
-    (["--sprung-mass", "0"], "Ms"),
+    (["--sprung-mass", "0"], "--sprung-mass must be a finite positive number"),
     (["--seed", "-2"], "seed"),
     (["--controller", "semi"], "controller"),
 ])

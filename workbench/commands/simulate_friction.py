@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from workbench.commands._argtypes import finite_float, nonnegative_float, positive_float
 from workbench.errors import InputError
 
 HELP = "simulate an adaptive / PD / PID friction controller on the GMS mass (thesis 5.6.3)"
@@ -29,27 +30,6 @@ CONTROLLERS = ("adaptive", "pd", "pid")
 # Peak memory of a run: measured 0.48 GB at 100 s and 1.1 GB at 400 s simulated (h = 1e-4 s): ~210 B a step
 BASE_BYTES = 0.4 * 2**30
 BYTES_PER_STEP = 300.0
-
-
-def _nonnegative_float(flag: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number >= 0, got {text!r}") from None
-        if not (math.isfinite(value) and value >= 0):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite number >= 0, got {text!r}")
-        return value
-    return parse
-
-
-def _positive_float(flag: str):
-    def parse(text: str) -> float:
-        value = _nonnegative_float(flag)(text)
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"{flag} must be > 0, got {text!r}")
-        return value
-    return parse
 
 
 def _order(text: str) -> int:
@@ -97,11 +77,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="vstep: random-step velocity; pstep: random-step position; ramp: position ramp")
     parser.add_argument("--seed", type=_seed, default=0, help="seed of the trajectory, the excitation and the noise")
     parser.add_argument("--json", type=Path, help="write RMS errors and final estimates as JSON here")
-    parser.add_argument("--duration", type=_positive_float("--duration"), default=10.0,
+    parser.add_argument("--duration", type=positive_float("--duration"), default=10.0,
                         help="length of the tracking run in s (default 10)")
-    parser.add_argument("--adapt", type=_nonnegative_float("--adapt"), default=60.0,
+    parser.add_argument("--adapt", type=nonnegative_float("--adapt"), default=60.0,
                         help="adaptive: seconds of adaptation on a multisine before the run (default 60; 0 = none)")
-    parser.add_argument("--noise", type=_nonnegative_float("--noise"), default=0.0,
+    parser.add_argument("--noise", type=nonnegative_float("--noise"), default=0.0,
                         help="std of the velocity-measurement noise per 1e-4 s step, m/s (default 0)")
     parser.add_argument("--order", type=_order, default=4, help="adaptive: polynomial Stribeck order n (default 4)")
     parser.add_argument("--initial-beta", type=_numbers("--initial-beta"),
@@ -109,9 +89,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gain", type=_gains, default={},
                         help="adaptive: gains, e.g. kappa=200,eta_Delta=2000,gamma_slip=1e4 "
                              "(fields of AdaptiveSettings)")
-    parser.add_argument("--kp", type=float, help="pd/pid: k_P in N/m (default 4e4)")
-    parser.add_argument("--ki", type=float, help="pid: k_I in N/(m s) (default 4e5)")
-    parser.add_argument("--kd", type=float, help="pd/pid: k_D in N s/m (default 200)")
+    parser.add_argument("--kp", type=finite_float("--kp"), help="pd/pid: k_P in N/m (default 4e4)")
+    parser.add_argument("--ki", type=finite_float("--ki"), help="pid: k_I in N/(m s) (default 4e5)")
+    parser.add_argument("--kd", type=finite_float("--kd"), help="pd/pid: k_D in N s/m (default 200)")
 
 
 def _trajectory(kind: str, rng, duration: float, h: float):

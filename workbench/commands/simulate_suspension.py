@@ -33,8 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--road", type=Path, help="CSV road record with columns t (s), zr_dot (m/s) (default: random road)")
     parser.add_argument("--damper", default="lugre", choices=("lugre", "bingham", "bouc-wen", "modified-bouc-wen"),
                         help="MR damper model of the plant (default lugre, eq. 4.5-4.6)")
-    parser.add_argument("--v-max", type=float, default=None, help="largest damper voltage in V (default 2.5)")
-    parser.add_argument("--sprung-mass", type=float, default=None,
+    parser.add_argument("--v-max", type=positive_float("--v-max", 1e6, "V"), default=None,
+                        help="largest damper voltage in V (default 2.5)")
+    parser.add_argument("--sprung-mass", type=positive_float("--sprung-mass", 1e6, "kg"), default=None,
                         help="sprung mass of the plant in kg (default 504.5; the LQ gain keeps the thesis car)")
     parser.add_argument("--rms-velocity", type=positive_float("--rms-velocity"), default=None,
                         help="RMS road velocity of the random road in m/s (default 0.05)")
