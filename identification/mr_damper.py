@@ -37,6 +37,8 @@ from workbench.controllers.mr_inverse import (
     _inverse_update_function,
     theta_m_to_physical,
 )
+from identification.residuals import residual_analysis
+from identification.verdict import VALIDATION_ALPHA, Verdict, residual_checks, verdict
 from workbench.errors import InputError, require_positive
 from workbench.io import sampling_interval
 from workbench.plants.mr_damper import (
@@ -51,6 +53,10 @@ MIN_SAMPLES = 50
 
 
 # --------------------------------------------------------------------------------------------- data checks
+VELOCITY_METHODS = ("central", "forward", "column")
+LEGS = 3  # monotone pieces of the path from one sample to the next (a cubic has at most two turning points)
+
+
 @dataclass(frozen=True)
 class DamperData:
     """A damper record at uniform sampling.
@@ -60,45 +66,137 @@ class DamperData:
     h : float
         Sample time (s).
     xdot, voltage, force : ndarray (N,)
-        Velocity (m/s), voltage (V) and force (N) per sample.
+        Velocity at the sample instants (m/s; the one in the force, eq. 4.5), voltage (V) and force (N).
+    travel : ndarray (3, N) or None
+        The displacement (m) from sample ``k`` to ``k + 1`` split into monotone legs (the path ``z`` follows,
+        eq. 4.6); ``None``: the velocity is held over the sample (zero-order hold, legs ``[xdot h, 0, 0]``), the
+        workbench's own discrete damper (:mod:`workbench.plants.mr_damper`).
+    velocity : str
+        How ``xdot`` was obtained: ``"held"``, ``"forward"``, ``"central"`` or ``"column"``.
     """
 
     h: float
     xdot: np.ndarray
     voltage: np.ndarray
     force: np.ndarray
+    travel: np.ndarray | None = None
+    velocity: str = "held"
 
     @property
     def n_samples(self) -> int:
         """Number of samples."""
         return self.xdot.size
 
+    def legs(self) -> np.ndarray:
+        """``(3, N)`` monotone displacement legs from each sample to the next (m)."""
+        if self.travel is not None:
+            return np.asarray(self.travel, dtype=float)
+        legs = np.zeros((LEGS, self.n_samples))
+        legs[0] = self.xdot * self.h
+        return legs
 
-def damper_data(t, x, v, F, velocity: str = "forward") -> DamperData:
-    """Validate a ``t, x, v, F`` record (s, m, V, N) and derive the velocity.
+
+def _require_square_summable(name: str, values: np.ndarray) -> None:
+    """InputError when a column's squares overflow: the least-squares sums would be infinite."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.sum(np.square(values)))
+    if not math.isfinite(total):
+        raise InputError(f"data: column {name} holds values too large for least squares (|{name}| up to "
+                         f"{float(np.max(np.abs(values))):.3g}: their squares overflow)")
+
+
+def displacement_legs(x, xdot, h: float) -> np.ndarray:
+    """Monotone legs of the path between samples, from the cubic Hermite interpolant of ``x`` and ``xdot``.
+
+    Returns
+    -------
+    ndarray (3, N)
+        Column ``k``: the displacement from sample ``k`` to ``k + 1`` split at the turning points of the
+        interpolant inside the interval (at most two); column ``N - 1`` is zero.
+
+    Notes
+    -----
+    On a monotone leg ``dz/dx = 1 - a_0 sgn(xdot) z`` (eq. 4.6 divided by ``xdot``), so ``z`` after the leg depends on
+    the displacement alone and :func:`workbench.plants.mr_damper.lugre_z_next` with ``xdot h = leg`` is exact there
+    whatever the velocity's time course; the interpolant only locates a reversal inside a sample.
+    """
+    x, xdot = (np.asarray(a, dtype=float).ravel() for a in (x, xdot))
+    n = x.size
+    d = np.diff(x)
+    m0, m1 = h * xdot[:-1], h * xdot[1:]
+    # p'(tau) = a tau^2 + b tau + c of the cubic Hermite p on tau in [0, 1]
+    a, b, c = 3 * (m0 + m1) - 6 * d, 6 * d - 4 * m0 - 2 * m1, m0
+    roots = np.full((2, n - 1), np.nan)
+    quadratic = np.abs(a) > 1e-12 * (np.abs(b) + np.abs(c) + 1e-300)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = b * b - 4 * a * c
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        roots[0] = np.where(quadratic, (-b - sq) / (2 * a), -c / b)
+        roots[1] = np.where(quadratic, (-b + sq) / (2 * a), np.nan)
+    roots = np.where((roots > 0) & (roots < 1), roots, np.nan)
+    roots.sort(axis=0)  # NaN last
+
+    def p(tau):
+        t2, t3 = tau * tau, tau * tau * tau
+        return (2 * t3 - 3 * t2 + 1) * x[:-1] + (t3 - 2 * t2 + tau) * m0 + (-2 * t3 + 3 * t2) * x[1:] + (t3 - t2) * m1
+
+    turning = p(np.nan_to_num(roots))
+    first = np.where(np.isnan(roots[0]), x[:-1], turning[0])  # no turning point: a zero leg, an exact no-op
+    second = np.where(np.isnan(roots[1]), first, turning[1])
+    legs = np.zeros((LEGS, n))
+    legs[:, :-1] = np.diff(np.vstack([x[:-1], first, second, x[1:]]), axis=0)
+    return legs
+
+
+def damper_data(t, x, v, F, velocity: str = "central", xdot=None) -> DamperData:
+    """Validate a ``t, x, v, F`` record (s, m, V, N) and derive the velocity and the path of ``z``.
+
+    Parameters
+    ----------
+    t, x, v, F : array_like (N,)
+        Time, displacement, voltage and force samples.
+    velocity : {"central", "forward", "column"}
+        ``"central"`` (default): ``numpy.gradient`` (second-order central differences, no lag; one-sided second
+        order at the ends) for a damper moving continuously; ``"forward"``: ``(x_{k+1} - x_k) / h``, the velocity
+        *held* over the sample, exact only for the workbench's discrete damper (the last sample is dropped);
+        ``"column"``: ``xdot`` as given (a measured velocity).
+    xdot : array_like (N,), optional
+        A measured velocity (m/s); required by and only with ``velocity="column"``.
 
     Raises
     ------
     InputError
-        Different lengths, too few samples, NaN/inf, non-increasing or non-uniform ``t``, unknown ``velocity``.
+        Different lengths, too few samples, NaN/inf, values whose squares overflow, non-increasing or non-uniform
+        ``t``, unknown ``velocity``, a displacement that does not move both ways.
     """
-    arrays = [np.asarray(a, dtype=float).ravel() for a in (t, x, v, F)]
+    if velocity not in VELOCITY_METHODS:
+        raise InputError(f"velocity: expected one of {', '.join(VELOCITY_METHODS)}, got {velocity!r}")
+    if (xdot is not None) != (velocity == "column"):
+        raise InputError("velocity: 'column' needs an xdot column, and an xdot column needs velocity 'column'")
+    names = ["t", "x", "v", "F"] + (["xdot"] if xdot is not None else [])
+    arrays = [np.asarray(a, dtype=float).ravel() for a in ((t, x, v, F) if xdot is None else (t, x, v, F, xdot))]
     if len({a.size for a in arrays}) != 1:
-        raise InputError(f"data: columns t, x, v, F have different lengths {[a.size for a in arrays]}")
-    t, x, v, F = arrays
+        raise InputError(f"data: columns {', '.join(names)} have different lengths {[a.size for a in arrays]}")
+    t, x, v, F = arrays[:4]
     if t.size < MIN_SAMPLES:
         raise InputError(f"data: {t.size} samples, need at least {MIN_SAMPLES}")
-    for name, a in zip("txvF", arrays):
+    for name, a in zip(names, arrays):
         if not np.all(np.isfinite(a)):
             k = int(np.flatnonzero(~np.isfinite(a))[0])
             raise InputError(f"data: column {name} has a NaN or inf value at sample {k + 1}")
     h = sampling_interval(t)
-    if velocity == "forward":
-        data = DamperData(h=h, xdot=np.diff(x) / h, voltage=v[:-1], force=F[:-1])
-    elif velocity == "central":
-        data = DamperData(h=h, xdot=np.gradient(x, h), voltage=v, force=F)
-    else:
-        raise InputError(f"velocity: expected 'forward' or 'central', got {velocity!r}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        if velocity == "forward":
+            data = DamperData(h=h, xdot=np.diff(x) / h, voltage=v[:-1], force=F[:-1], velocity="forward")
+        else:
+            speed = np.gradient(x, h, edge_order=2) if velocity == "central" else arrays[4]
+            data = DamperData(h=h, xdot=speed, voltage=v, force=F, travel=displacement_legs(x, speed, h),
+                              velocity=velocity)
+    derived = "x (its differences)" if velocity != "column" else "xdot"
+    if not (np.all(np.isfinite(data.xdot)) and np.all(np.isfinite(data.legs()))):
+        raise InputError(f"data: column {derived} holds values too large for the fit (their differences overflow)")
+    for name, values in (("F", data.force), ("v", data.voltage), (derived, data.xdot)):
+        _require_square_summable(name, values)
     if not np.any(data.xdot > 0) or not np.any(data.xdot < 0):
         raise InputError("data: column x must move both ways (the damper's hysteresis, hence a_0, is seen only "
                          "when the velocity changes sign)")
@@ -106,27 +204,38 @@ def damper_data(t, x, v, F, velocity: str = "forward") -> DamperData:
 
 
 # --------------------------------------------------------------------------------------------- z rollouts
-@lru_cache(maxsize=8)
-def _z_step(h: float) -> ca.Function:
-    """``([z, dz/da0], xdot, a0) -> ([z+, dz+/da0], z)``: the exact step of 4.6 and its sensitivity."""
+@lru_cache(maxsize=1)
+def _z_step() -> ca.Function:
+    """``([z, dz/da0], legs, a0) -> ([z+, dz+/da0], [z, dz/da0])``: 4.6 along three monotone legs, exact on each,
+    with the exact sensitivity."""
     s = ca.SX.sym("s", 2)
-    xdot = ca.SX.sym("xdot")
+    legs = ca.SX.sym("legs", LEGS)
     a0 = ca.SX.sym("a0")
-    z_next = lugre_z_next(s[0], xdot, a0, h)
+    z_next = s[0]
+    for k in range(LEGS):
+        z_next = lugre_z_next(z_next, legs[k], a0, 1.0)  # xdot h = leg: z after a displacement ``leg``
     zeta_next = ca.jacobian(z_next, s[0]) * s[1] + ca.jacobian(z_next, a0)
-    return ca.Function("z_step", [s, xdot, a0], [ca.vertcat(z_next, zeta_next), ca.vertcat(s[0], s[1])])
+    return ca.Function("z_path_step", [s, legs, a0], [ca.vertcat(z_next, zeta_next), ca.vertcat(s[0], s[1])])
 
 
 @lru_cache(maxsize=16)
-def _z_rollout(h: float, n: int) -> ca.Function:
-    return compiled_discrete_rollout(_z_step(h), n, name="mr_z_rollout")
+def _z_rollout(n: int) -> ca.Function:
+    return compiled_discrete_rollout(_z_step(), n, name="mr_z_path_rollout")
+
+
+def path_state(legs, a_0: float, z0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``z`` of eq. 4.6 at each sample and its sensitivity ``dz/da_0``, from ``z0``, along displacement legs (3, N)."""
+    legs = np.asarray(legs, dtype=float).reshape(LEGS, -1)
+    _, z = evaluate(_z_rollout(legs.shape[1]), np.array([z0, 0.0]), legs, float(a_0))
+    return z[0].copy(), z[1].copy()
 
 
 def internal_state(xdot, a_0: float, h: float, z0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """``z`` of eq. 4.6 (exact step) at each sample and its sensitivity ``dz/da_0``, from ``z0``."""
+    """``z`` of eq. 4.6 for a velocity held over each sample (exact step) and ``dz/da_0``, from ``z0``."""
     xdot = np.asarray(xdot, dtype=float).ravel()
-    _, z = evaluate(_z_rollout(float(h), xdot.size), np.array([z0, 0.0]), xdot.reshape(1, -1), float(a_0))
-    return z[0].copy(), z[1].copy()
+    legs = np.zeros((LEGS, xdot.size))
+    legs[0] = xdot * float(h)
+    return path_state(legs, a_0, z0)
 
 
 def forward_regressor_matrix(z, xdot, voltage) -> np.ndarray:
@@ -147,6 +256,72 @@ def _force_jacobian() -> ca.Function:
     return ca.Function("mr_force_jacobian", [z, zeta, xdot, v, p], [jac])
 
 
+# --------------------------------------------------------------------------------------------- uncertainty
+def newey_west_covariance(jacobian, residual) -> tuple[np.ndarray, int]:
+    """Heteroscedasticity- and autocorrelation-consistent covariance of least squares (Newey and West 1987).
+
+    ``(J^T J)^-1 S (J^T J)^-1`` with ``S = sum_{|l| <= L} (1 - |l| / (L + 1)) sum_t g_t g_{t-l}^T``,
+    ``g_t = J_t e_t`` (Bartlett weights keep ``S`` positive semi-definite), scaled by ``N / (N - p)``. The bandwidth
+    is Andrews' (1991) AR(1) plug-in ``L = 1.1447 (alpha N)^(1/3)``, ``alpha = 4 rho^2 / ((1 - rho)^2 (1 + rho)^2)``,
+    ``rho`` the lag-one autocorrelation of the residuals (at most 0.999), and at most ``N / 4``.
+
+    Returns
+    -------
+    (ndarray (p, p), int)
+        The covariance and the bandwidth ``L``.
+    """
+    J = np.asarray(jacobian, dtype=float)
+    e = np.asarray(residual, dtype=float).ravel()
+    n, p = J.shape
+    centred = e - e.mean()
+    denom = float(centred @ centred)
+    rho = float(centred[1:] @ centred[:-1] / denom) if denom > 0 else 0.0
+    rho = min(max(rho, -0.999), 0.999)
+    alpha = 4 * rho ** 2 / ((1 - rho) ** 2 * (1 + rho) ** 2)
+    bandwidth = int(min(math.ceil(1.1447 * (alpha * n) ** (1 / 3)), n // 4))
+    g = J * e[:, None]
+    size = 1 << int(math.ceil(math.log2(2 * n)))
+    G = np.fft.rfft(g, size, axis=0)
+    lagged = np.fft.irfft(G[:, :, None] * np.conj(G[:, None, :]), size, axis=0)[:bandwidth + 1]  # sum g_{t+l} g_t^T
+    weights = 1.0 - np.arange(bandwidth + 1) / (bandwidth + 1)
+    meat = lagged[0] + np.einsum("l,lij->ij", weights[1:], lagged[1:] + np.transpose(lagged[1:], (0, 2, 1)))
+    bread = np.linalg.inv(J.T @ J)
+    cov = bread @ meat @ bread * n / max(n - p, 1)
+    return 0.5 * (cov + cov.T), bandwidth
+
+
+def prewhitened(u, order: int = 10) -> np.ndarray:
+    """The innovations of an AR(``order``) least-squares fit of ``u`` (Box-Jenkins prewhitening).
+
+    A strongly coloured input makes the plain cross-correlation test flag independent residuals (its lags are then
+    correlated); correlating the residuals with the input's innovations keeps the test's level.
+    """
+    u = np.asarray(u, dtype=float).ravel()
+    u = u - u.mean()
+    if u.size <= 4 * order or not np.any(u):
+        return u
+    lagged = np.column_stack([u[order - k - 1:u.size - k - 1] for k in range(order)])
+    coef, *_ = np.linalg.lstsq(lagged, u[order:], rcond=None)
+    return np.concatenate([np.zeros(order), u[order:] - lagged @ coef])
+
+
+def force_noise_level(force) -> float:
+    """The standard deviation of white noise on a smooth force, from its fourth differences.
+
+    ``median |Delta^4 F| / (0.6745 sqrt(70))``: the fourth difference of white noise has variance ``70 sigma^2``,
+    that of a force smooth at the sample rate is small, and the median ignores the few samples at voltage steps.
+    """
+    d4 = np.diff(np.asarray(force, dtype=float), 4)
+    return float(np.median(np.abs(d4)) / (0.6744897501960817 * math.sqrt(70.0)))
+
+
+NOISE_TOLERANCE = 1.15
+"""The fit reaches the noise level when its residual RMS is at most this multiple of :func:`force_noise_level`."""
+
+SMOOTHNESS_RATIO = 0.25
+"""The noise level counts as estimable when the model force's own fourth-difference level is below this fraction."""
+
+
 # --------------------------------------------------------------------------------------------- batch LS
 @dataclass(frozen=True)
 class MRBatchFit:
@@ -157,21 +332,35 @@ class MRBatchFit:
     x : ndarray (6,)
         ``[sigma_0, sigma_1, sigma_2, sigma_a, sigma_b, a_0]`` (:data:`PARAMETER_NAMES`).
     std : ndarray (6,)
-        Standard deviations.
+        Standard deviations reported: from :attr:`cov`.
     cov : ndarray (6, 6)
-        Covariance ``s^2 (J^T J)^-1``.
+        The covariance reported (:attr:`covariance`): ``s^2 (J^T J)^-1`` when the fit is validated, else the
+        Newey-West covariance, which holds for coloured residuals.
+    cov_classical, cov_hac : ndarray (6, 6)
+        Both covariances.
+    covariance : str
+        ``"classical"`` or ``"newey-west"``.
+    hac_bandwidth : int
+        Newey-West bandwidth (samples).
     theta_m : ndarray (5,)
         ``[sigma_a, sigma_0, sigma_1 a_0, sigma_1 + sigma_2, sigma_b]``.
     fun : float
         Residual sum of squares (N^2).
     rms : float
         Residual RMS (N).
-    success : bool
+    converged : bool
+        Brent converged inside the ``a_0`` bounds and ``J^T J`` is regular.
     message : str
     nfev : int
         Evaluations of the projected cost (one ``z`` rollout and one linear solve each).
     nit : int
         Brent iterations.
+    verdict : Verdict
+        Converged, validated, warnings (:mod:`identification.verdict`).
+    noise_level : float or None
+        Force noise level estimated from the record (N), ``None`` when the record does not allow it.
+    diagnostics : dict
+        Residual tests (p-values) and the noise-level comparison.
     z : ndarray (N,)
         Internal state at the estimate.
     force_model : ndarray (N,)
@@ -181,17 +370,29 @@ class MRBatchFit:
     x: np.ndarray
     std: np.ndarray
     cov: np.ndarray
+    cov_classical: np.ndarray
+    cov_hac: np.ndarray
+    covariance: str
+    hac_bandwidth: int
     theta_m: np.ndarray
     fun: float
     rms: float
-    success: bool
+    converged: bool
     message: str
     nfev: int
     nit: int
+    verdict: Verdict
+    noise_level: float | None
+    diagnostics: dict = field(repr=False)
     z: np.ndarray = field(repr=False)
     force_model: np.ndarray = field(repr=False)
     names: tuple = PARAMETER_NAMES
     units: tuple = PARAMETER_UNITS
+
+    @property
+    def success(self) -> bool:
+        """Converged and validated."""
+        return self.verdict.success
 
     @property
     def params(self) -> LuGreDamperParameters:
@@ -199,10 +400,17 @@ class MRBatchFit:
         return LuGreDamperParameters.from_vector(self.x)
 
     def to_json(self) -> dict:
-        """Estimates and standard deviations by name."""
-        return {"params": dict(zip(self.names, self.x.tolist())), "std": dict(zip(self.names, self.std.tolist())),
+        """Estimates, standard deviations (``null`` where undefined), the verdict and its diagnostics."""
+        def plain(values):
+            return [float(v) if math.isfinite(v) else None for v in np.asarray(values, dtype=float).ravel()]
+
+        return {"params": dict(zip(self.names, self.x.tolist())), "std": dict(zip(self.names, plain(self.std))),
+                "std_classical": dict(zip(self.names, plain(np.sqrt(np.clip(np.diag(self.cov_classical), 0, None))))),
+                "std_newey_west": dict(zip(self.names, plain(np.sqrt(np.clip(np.diag(self.cov_hac), 0, None))))),
+                "covariance": self.covariance, "newey_west_bandwidth": self.hac_bandwidth,
                 "units": dict(zip(self.names, self.units)), "theta_M": self.theta_m.tolist(), "rss": self.fun,
-                "rms_residual": self.rms, "success": self.success, "message": self.message, "nfev": self.nfev}
+                "rms_residual": self.rms, "noise_level": self.noise_level, "message": self.message,
+                "nfev": self.nfev, **self.verdict.to_json(), "diagnostics": self.diagnostics}
 
 
 def linear_fit(z, xdot, voltage, force) -> tuple[np.ndarray, float]:
@@ -216,68 +424,144 @@ def linear_fit(z, xdot, voltage, force) -> tuple[np.ndarray, float]:
     return theta, float(residual @ residual)
 
 
+def _validation(data: DamperData, residual: np.ndarray, force_model: np.ndarray, rms: float,
+                alpha: float) -> tuple[dict, float | None, dict]:
+    """The checks of the verdict: whiteness, independence of velocity and voltage, the noise level."""
+    by_velocity = residual_analysis(residual, prewhitened(data.xdot), alpha=alpha)
+    by_voltage = residual_analysis(residual, prewhitened(data.voltage), alpha=alpha)
+    checks = residual_checks(by_velocity, model_hint="another damper law (Bouc-Wen, a voltage lag), an xdot column "
+                             "if the velocity is differentiated from a noisy displacement, or an unfiltered force",
+                             input_hint="an xdot column or a check of the time stamps (a velocity lag)")
+    checks["residuals_independent_of_velocity"] = checks.pop("residuals_independent_of_input")
+    checks["residuals_independent_of_voltage"] = (
+        by_voltage.independent,
+        f"residuals depend on the voltage (independence p = {by_voltage.independence_p_value:.2g} < alpha = "
+        f"{alpha:g}): the voltage does not act as eq. 4.5 says; try a model with the current driver's or the "
+        f"fluid's lag (modified Bouc-Wen, eq. 2.40-2.47)")
+    level = force_noise_level(data.force)
+    smooth = force_noise_level(force_model)
+    estimable = level > 0 and smooth < SMOOTHNESS_RATIO * level
+    diagnostics = {"whiteness_p_value": by_velocity.whiteness_p_value,
+                   "velocity_independence_p_value": by_velocity.independence_p_value,
+                   "voltage_independence_p_value": by_voltage.independence_p_value, "alpha": alpha,
+                   "noise_level_estimable": bool(estimable),
+                   "rms_over_noise_level": rms / level if estimable else None}
+    if estimable:
+        checks["fit_at_noise_level"] = (
+            rms <= NOISE_TOLERANCE * level,
+            f"residual RMS {rms:.4g} N is {rms / level:.2f} x the force noise level {level:.4g} N estimated from "
+            f"the force's fourth differences (accepted up to {NOISE_TOLERANCE:g} x): the model does not explain "
+            f"the force to its noise")
+    return checks, (level if estimable else None), diagnostics
+
+
 def batch_least_squares(data: DamperData, a0_bounds: tuple[float, float] = (1.0, 1.0e5), scan: int = 41,
-                        xatol: float = 1e-9) -> MRBatchFit:
-    """Batch least squares of the six damper parameters by variable projection over ``a_0``.
+                        xatol: float = 1e-9, alpha: float = VALIDATION_ALPHA) -> MRBatchFit:
+    """Batch least squares of the six damper parameters by variable projection over ``a_0``, with a verdict.
 
     Parameters
     ----------
     data : DamperData
-        Velocity, voltage, force record (:func:`damper_data`).
+        Velocity, voltage, force record and the path of ``z`` (:func:`damper_data`).
     a0_bounds : (float, float)
         Search interval of ``a_0`` (1/m).
     scan : int
         Log-spaced points scanned before the Brent refinement.
     xatol : float
         Tolerance on ``log a_0``.
+    alpha : float
+        Level of the residual tests.
 
     Returns
     -------
     MRBatchFit
+
+    Raises
+    ------
+    InputError
+        Bad bounds, too few samples, or a record on which the fit is not finite (values too large).
+
+    Notes
+    -----
+    Validated when the residuals are white, independent of the (prewhitened) velocity and voltage at ``alpha`` and,
+    where the force's noise level can be estimated (:func:`force_noise_level`), the residual RMS is at most
+    :data:`NOISE_TOLERANCE` times it. Standard deviations: classical ``s^2 (J^T J)^-1`` when validated, Newey-West
+    (:func:`newey_west_covariance`) otherwise.
     """
     low, high = (require_positive("a0_bounds", b, "1/m") for b in a0_bounds)
     if not low < high:
         raise InputError(f"a0_bounds: expected low < high, got {a0_bounds}")
     if data.n_samples < MIN_SAMPLES:
         raise InputError(f"data: {data.n_samples} samples, need at least {MIN_SAMPLES}")
+    legs = data.legs()
     counter = {"n": 0}
 
     def cost(log_a0: float) -> float:
         counter["n"] += 1
-        z, _ = internal_state(data.xdot, math.exp(log_a0), data.h)
+        z, _ = path_state(legs, math.exp(log_a0), 0.0)
         return linear_fit(z, data.xdot, data.voltage, data.force)[1]
 
-    grid = np.linspace(math.log(low), math.log(high), int(scan))
-    values = np.array([cost(g) for g in grid])
-    best = int(np.argmin(values))
-    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-    result = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": xatol, "maxiter": 200})
+    with np.errstate(over="ignore", invalid="ignore"):
+        grid = np.linspace(math.log(low), math.log(high), int(scan))
+        values = np.array([cost(g) for g in grid])
+        if not np.all(np.isfinite(values)):
+            raise InputError("data: the least-squares cost is not finite (values too large in x, v or F)")
+        best = int(np.argmin(values))
+        lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+        result = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": xatol, "maxiter": 200})
     log_a0 = float(result.x) if result.fun <= values[best] else float(grid[best])
     a_0 = math.exp(log_a0)
-    z, zeta = internal_state(data.xdot, a_0, data.h)
+    z, zeta = path_state(legs, a_0, 0.0)
     theta, rss = linear_fit(z, data.xdot, data.voltage, data.force)
     sigma_1 = theta[2] / a_0
     x = np.array([theta[1], sigma_1, theta[3] - sigma_1, theta[0], theta[4], a_0])
     phi = forward_regressor_matrix(z, data.xdot, data.voltage)
     force_model = phi @ theta
+    if not (np.all(np.isfinite(x)) and math.isfinite(rss) and np.all(np.isfinite(force_model))):
+        raise InputError("data: the fit is not finite (values too large in x, v or F)")
     n = data.n_samples
+    residual = data.force - force_model
+    rms = math.sqrt(rss / n)
     jac_fun = _force_jacobian().map(n)
     (J,) = evaluate(jac_fun, z.reshape(1, -1), zeta.reshape(1, -1), data.xdot.reshape(1, -1),
                     data.voltage.reshape(1, -1), np.tile(x.reshape(-1, 1), (1, n)))
     J = np.asarray(J).reshape(n, 6)  # the map concatenates the 1 x 6 rows horizontally
     s2 = rss / max(n - 6, 1)
+    converged, message = bool(getattr(result, "success", True)), "converged"
+    if not converged:
+        message = f"Brent did not converge on log a_0 ({getattr(result, 'message', '')})"
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
-        success, message = True, "converged"
+        if not np.all(np.isfinite(J)) or np.linalg.cond(J.T @ J) > 1e15:
+            raise np.linalg.LinAlgError
+        cov_classical = s2 * np.linalg.inv(J.T @ J)
+        cov_hac, bandwidth = newey_west_covariance(J, residual)
     except np.linalg.LinAlgError:
-        cov = np.full((6, 6), np.nan)
-        success, message = False, "J^T J is singular: the record does not excite every parameter"
-    at_bound = a_0 <= low * 1.0001 or a_0 >= high * 0.9999
-    if at_bound:
-        success, message = False, f"a_0 = {a_0:.4g} 1/m is at the search bound {a0_bounds}"
+        cov_classical = cov_hac = np.full((6, 6), np.nan)
+        bandwidth = 0
+        converged, message = False, "J^T J is singular: the record does not excite every parameter"
+    if a_0 <= low * 1.0001 or a_0 >= high * 0.9999:
+        converged, message = False, f"a_0 = {a_0:.4g} 1/m is at the search bound {a0_bounds}"
+    checks, level, diagnostics = _validation(data, residual, force_model, rms, alpha)
+    validated = all(passed for passed, _ in checks.values())
+    covariance = "classical" if validated else "newey-west"
+    cov = cov_classical if validated else cov_hac
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
-    return MRBatchFit(x=x, std=std, cov=cov, theta_m=theta, fun=rss, rms=math.sqrt(rss / n), success=success,
-                      message=message, nfev=counter["n"], nit=int(getattr(result, "nit", 0)), z=z,
+    extra = []
+    if not converged:
+        extra.append(f"not converged: {message}")
+    if not validated:
+        extra.append(f"the standard deviations are Newey-West (HAC, bandwidth {bandwidth} samples) because the "
+                     f"residual checks fail: they hold for coloured residuals about the best LuGre-type approximation "
+                     f"of this record, not for the distance to a damper the model does not describe")
+    poorly = [f"{name} (std {100 * s / abs(v):.0f} % of its value)" for name, v, s in zip(PARAMETER_NAMES, x, std)
+              if math.isfinite(s) and s > 0.3 * abs(v)]
+    if poorly:
+        extra.append("poorly determined: " + ", ".join(poorly) + "; a longer record with more velocity reversals "
+                     "and voltage levels would help")
+    return MRBatchFit(x=x, std=std, cov=cov, cov_classical=cov_classical, cov_hac=cov_hac, covariance=covariance,
+                      hac_bandwidth=bandwidth, theta_m=theta, fun=rss, rms=rms, converged=converged, message=message,
+                      nfev=counter["n"], nit=int(getattr(result, "nit", 0)),
+                      verdict=verdict(converged, checks, extra), noise_level=level, diagnostics=diagnostics, z=z,
                       force_model=force_model)
 
 

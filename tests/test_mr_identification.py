@@ -49,9 +49,9 @@ def _z_loop(xdot, a0):
 
 @pytest.mark.parametrize("params", [THESIS_DAMPER, LuGreDamperParameters(**TABLE_4_3)])
 def test_batch_ls_recovers_the_true_parameters_from_noise_free_data(params):
-    data = damper_data(*_experiment(6000, 0, params))
+    data = damper_data(*_experiment(6000, 0, params), velocity="forward")
     fit = batch_least_squares(data)
-    assert fit.success
+    assert fit.converged
     np.testing.assert_allclose(fit.x, params.vector(), rtol=1e-4)
     assert fit.rms < 1e-4 * np.std(data.force)
 
@@ -59,7 +59,7 @@ def test_batch_ls_recovers_the_true_parameters_from_noise_free_data(params):
 def test_batch_ls_linear_part_is_numpy_lstsq_at_its_a0():
     t, x, v, F = _experiment(4000, 1)
     F = F + np.random.default_rng(1).normal(0, 5.0, F.size)
-    data = damper_data(t, x, v, F)
+    data = damper_data(t, x, v, F, velocity="forward")
     fit = batch_least_squares(data)
     z = _z_loop(data.xdot, fit.x[5])
     phi = np.column_stack([z, z * data.voltage, -np.abs(data.xdot) * z, data.xdot, data.xdot * data.voltage])
@@ -78,7 +78,7 @@ def test_standard_deviations_match_the_monte_carlo_scatter():
     rng = np.random.default_rng(3)
     estimates, stds = [], []
     for _ in range(12):
-        fit = batch_least_squares(damper_data(t, x, v, F + rng.normal(0, 10.0, F.size)))
+        fit = batch_least_squares(damper_data(t, x, v, F + rng.normal(0, 10.0, F.size), velocity="forward"))
         estimates.append(fit.x)
         stds.append(fit.std)
     ratio = np.std(estimates, axis=0, ddof=1) / np.mean(stds, axis=0)
@@ -87,7 +87,7 @@ def test_standard_deviations_match_the_monte_carlo_scatter():
 
 def test_sensitivity_of_z_to_a0_matches_central_differences():
     t, x, v, F = _experiment(2000, 4)
-    data = damper_data(t, x, v, F)
+    data = damper_data(t, x, v, F, velocity="forward")
     _, zeta = internal_state(data.xdot, 190.0, H)
     step = 1e-3
     fd = (internal_state(data.xdot, 190.0 + step, H)[0] - internal_state(data.xdot, 190.0 - step, H)[0]) / (2 * step)
@@ -96,7 +96,7 @@ def test_sensitivity_of_z_to_a0_matches_central_differences():
 
 
 def test_recursive_forward_model_converges_to_the_batch_estimates():
-    data = damper_data(*_experiment(20000, 5))
+    data = damper_data(*_experiment(20000, 5), velocity="forward")
     fit = batch_least_squares(data)
     base = ForwardModelSettings(gamma=5.0, sigma_m=0.0)
     settings = replace(base, gain_shape=gain_shape_forward(fit.z, data.xdot, data.voltage, base))
@@ -109,7 +109,7 @@ def test_recursive_forward_model_converges_to_the_batch_estimates():
 
 
 def test_recursive_forward_model_adapts_a0_from_a_wrong_start():
-    data = damper_data(*_experiment(30000, 6))
+    data = damper_data(*_experiment(30000, 6), velocity="forward")
     fit = batch_least_squares(data)
     base = ForwardModelSettings(a_0=1.5 * THESIS_DAMPER.a_0, gamma=2.0, gamma_a0=8.0, sigma_m=0.0,
                                 a_0_bounds=(10.0, 4000.0))
@@ -170,7 +170,7 @@ def test_bad_records_are_rejected_in_one_line(mutate, message):
 
 def test_velocity_options():
     t, x, v, F = _experiment(500, 10)
-    forward = damper_data(t, x, v, F)
+    forward = damper_data(t, x, v, F, velocity="forward")
     central = damper_data(t, x, v, F, velocity="central")
     assert forward.n_samples == 499 and central.n_samples == 500
     np.testing.assert_allclose(central.xdot[1:-1], (x[2:] - x[:-2]) / (2 * H))
@@ -185,7 +185,7 @@ def test_force_jacobian_behind_the_standard_deviations_matches_central_differenc
     from workbench.compile import evaluate
 
     t, x, v, F = _experiment(1500, 11)
-    data = damper_data(t, x, v, F)
+    data = damper_data(t, x, v, F, velocity="forward")
     p = THESIS_DAMPER.vector()
     z, zeta = internal_state(data.xdot, p[5], H)
     n = data.n_samples
