@@ -30,6 +30,11 @@ import casadi as ca
 import numpy as np
 from numpy.polynomial import Chebyshev, Polynomial
 
+from scipy import stats
+
+from identification.covariance import newey_west_covariance
+from identification.residuals import residual_analysis
+from identification.verdict import VALIDATION_ALPHA, Verdict, verdict
 from workbench.io import read_columns
 from workbench.errors import InputError
 from workbench.plants.stribeck import StribeckParameters
@@ -73,6 +78,15 @@ class PolynomialFit:
         Constraints imposed (empty for ordinary least squares).
     status : str
         ``'least squares'`` or the cvxpy status of a constrained fit.
+    covariance : str
+        What ``cov`` is: ``'classical'`` (``sigma^2 (A^T A)^-1``, white residuals) or ``'newey-west'`` (HAC in the
+        order of ``|v|``, reported when the residual checks fail).
+    cov_classical : ndarray or None
+        The classical covariance (whatever ``cov`` is).
+    verdict : Verdict or None
+        Converged, validated and warnings (:func:`stribeck_checks`); ``None`` for a constrained fit.
+    diagnostics : dict or None
+        The p-values behind the verdict.
     """
 
     beta: np.ndarray
@@ -88,6 +102,10 @@ class PolynomialFit:
     v_scale: float
     constraints: tuple[str, ...] = ()
     status: str = "least squares"
+    covariance: str = "classical"
+    cov_classical: np.ndarray | None = None
+    verdict: Verdict | None = None
+    diagnostics: dict | None = None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -121,6 +139,8 @@ class PolynomialFit:
             "condition": plain(self.condition),
             "constraints": list(self.constraints),
             "status": self.status,
+            "covariance": self.covariance,
+            **({} if self.verdict is None else {**self.verdict.to_json(), "diagnostics": self.diagnostics}),
         }
 
 
@@ -179,6 +199,10 @@ def _validate(v, f, min_points: int = 1) -> tuple[np.ndarray, np.ndarray]:
         bad = np.flatnonzero(~np.isfinite(x))
         if bad.size:
             raise InputError(f"{name} holds NaN or inf ({bad.size} value(s), first at index {bad[0]})")
+        with np.errstate(over="ignore"):
+            if not math.isfinite(float(np.sum(np.square(x)))):
+                raise InputError(f"{name} holds values too large for least squares (|{name}| up to "
+                                 f"{float(np.max(np.abs(x))):.3g}: their squares overflow)")
     if v.size < min_points:
         raise InputError(f"{v.size} data point(s), need at least {min_points}")
     speed = np.abs(v)
@@ -204,6 +228,11 @@ def _prepare(v, f, order):
     if distinct < order:
         raise InputError(f"only {distinct} distinct |v| value(s) for order {order}: need at least {order}")
     v_scale = float(speed.max())
+    with np.errstate(over="ignore", under="ignore", divide="ignore"):
+        powers = (v_scale ** float(order - 1), v_scale ** -float(order - 1))
+    if not all(math.isfinite(p) and p > 0 for p in powers):
+        raise InputError(f"v: |v| up to {v_scale:.3g} m/s has powers up to {order - 1} that overflow or underflow: "
+                         f"give velocities in m/s")
     A = np.vander(speed / v_scale, order, increasing=True)
     return order, speed, f, v_scale, A
 
@@ -213,53 +242,155 @@ def _unscale(order: int, v_scale: float) -> np.ndarray:
     return v_scale ** -np.arange(order, dtype=float)
 
 
-def fit_polynomial(v, f, order: int) -> PolynomialFit:
-    """Least-squares fit of the polynomial Stribeck approximator (eq. 5.15).
+MIN_TEST_POINTS = 10
+"""Fewer points than this leave the residual checks without power: the fit is then not validated."""
+
+MIN_DIRECTION_POINTS = 5
+"""Points needed in each direction of motion before the residuals of the two directions are compared."""
+
+
+def stribeck_checks(v, residual, order: int, alpha: float = VALIDATION_ALPHA) -> tuple[dict, dict]:
+    """The validation checks of a static map ``|v| -> f`` and their diagnostics.
+
+    A static map has no time order, so its residuals are tested in the order of ``|v|``:
+
+    * ``residuals_white``: residuals sorted by ``|v|`` (stably: repeated speeds keep the file's order) pass the
+      portmanteau whiteness test at ``alpha`` (:func:`identification.residuals.residual_analysis`, lags up to
+      ``min(25, N / 4)``). A curve of the wrong shape leaves a smooth error in ``|v|``, which correlates neighbours;
+      noise, whatever the record's time order, does not.
+    * ``residuals_independent_of_direction`` (when at least :data:`MIN_DIRECTION_POINTS` points move each way):
+      Welch's t-test that the residuals of ``v > 0`` and ``v < 0`` have the same mean. The map uses ``|v|``, so the
+      sign of the velocity is the part of the input it discards; an asymmetric friction shows here. With ``|v|``
+      itself covered by the previous test, this is what "independent of the input" means for the map.
+    * ``fit_at_noise_level`` (when some speeds are repeated): the lack-of-fit F-test of the mean residual at each
+      repeated ``|v|`` against the scatter within the repeats (the noise level the record shows).
+    * ``enough_points``: at least :data:`MIN_TEST_POINTS` points, and more points than coefficients.
+
+    Returns
+    -------
+    (dict, dict)
+        ``{name: (passed, warning)}`` for :func:`identification.verdict.verdict`, and the p-values.
+    """
+    v = np.asarray(v, dtype=float).ravel()
+    e = np.asarray(residual, dtype=float).ravel()
+    speed = np.abs(v)
+    n = e.size
+    checks, diagnostics = {}, {"alpha": alpha, "order_of_test": "residuals sorted by |v|"}
+    if n < MIN_TEST_POINTS or n <= order:
+        checks["enough_points"] = (False, f"{n} point(s) for {order} coefficient(s): too few to test the residuals "
+                                          f"(need at least {max(MIN_TEST_POINTS, order + 1)})")
+        return checks, diagnostics
+    order_by_speed = np.argsort(speed, kind="stable")
+    sorted_e = e[order_by_speed]
+    analysis = residual_analysis(sorted_e, speed[order_by_speed], max_lag=max(1, min(25, n // 4)), alpha=alpha)
+    diagnostics["whiteness_p_value"] = analysis.whiteness_p_value
+    checks["residuals_white"] = (
+        analysis.white,
+        f"residuals sorted by |v| are correlated (whiteness p = {analysis.whiteness_p_value:.2g} < alpha = "
+        f"{alpha:g}): the curve's shape is not captured; try a higher --order, a narrower --range or the "
+        f"exponential form (eq. 5.5)")
+    forward, backward = e[v > 0], e[v < 0]
+    if forward.size >= MIN_DIRECTION_POINTS and backward.size >= MIN_DIRECTION_POINTS:
+        test = stats.ttest_ind(forward, backward, equal_var=False)
+        p = float(test.pvalue) if math.isfinite(test.pvalue) else 1.0
+        diagnostics["direction_p_value"] = p
+        checks["residuals_independent_of_direction"] = (
+            p > alpha, f"residuals differ between v > 0 and v < 0 (mean {forward.mean():.3g} vs {backward.mean():.3g}"
+                       f" N, Welch p = {p:.2g} < alpha = {alpha:g}): the friction is asymmetric; fit each direction "
+                       f"separately")
+    else:
+        diagnostics["direction_p_value"] = None
+    levels, inverse, counts = np.unique(speed, return_inverse=True, return_counts=True)
+    pure_dof, lof_dof = n - levels.size, levels.size - order
+    if pure_dof > 0 and lof_dof > 0:
+        means = np.bincount(inverse, weights=e) / counts
+        pure = float(np.sum((e - means[inverse]) ** 2))
+        lack = float(e @ e) - pure  # residual SS = pure error + lack of fit (the curve is constant at each speed)
+        if pure > 0:
+            ratio = (lack / lof_dof) / (pure / pure_dof)
+            p = float(stats.f.sf(ratio, lof_dof, pure_dof))
+            diagnostics["lack_of_fit_p_value"] = p
+            checks["fit_at_noise_level"] = (
+                p > alpha, f"at repeated speeds the curve misses the mean force by more than their scatter "
+                           f"(lack-of-fit F = {ratio:.3g}, p = {p:.2g} < alpha = {alpha:g}): raise --order, or the "
+                           f"friction drifts between the repeats")
+    diagnostics.setdefault("lack_of_fit_p_value", None)
+    return checks, diagnostics
+
+
+def fit_polynomial(v, f, order: int, covariance: str = "auto", alpha: float = VALIDATION_ALPHA) -> PolynomialFit:
+    """Least-squares fit of the polynomial Stribeck approximator (eq. 5.15), with a verdict.
 
     Parameters
     ----------
     v : array_like, shape (N,)
-        Velocities (m/s); only ``|v|`` enters.
+        Velocities (m/s); only ``|v|`` enters the curve (the sign enters the direction check).
     f : array_like, shape (N,)
         Friction levels ``s(v)`` (N).
     order : int
         ``n`` of eq. 5.15, in 1..20.
+    covariance : {"auto", "classical"}
+        ``"auto"``: the classical ``sigma^2 (A^T A)^-1`` when the fit is validated, the Newey-West covariance
+        (in the order of ``|v|``, :func:`identification.covariance.newey_west_covariance`) when it is not;
+        ``"classical"``: always the classical one (the residual treated as white noise; the thesis' setting).
+    alpha : float
+        Level of the residual checks (:func:`stribeck_checks`).
 
     Returns
     -------
     PolynomialFit
-        Coefficients in SI units with covariance ``sigma^2 (A^T A)^-1``, RMS and largest residual.
+        Coefficients in SI units with their covariance, RMS and largest residual, and the verdict.
 
     Raises
     ------
     InputError
-        Order outside 1..20, NaN or inf, fewer points (or distinct ``|v|``) than ``order``, or
-        velocities that are all zero.
+        Order outside 1..20, NaN or inf, values whose squares (or powers up to ``order - 1``) overflow, fewer
+        points (or distinct ``|v|``) than ``order``, velocities that are all zero, or a bad ``covariance``.
 
     Notes
     -----
     Solved by ``numpy.linalg.lstsq`` on the regressor in ``x = |v| / max|v|``; the covariance comes
     from the SVD of that regressor and is scaled back to SI units.
     """
+    if covariance not in ("auto", "classical"):
+        raise InputError(f"covariance: expected 'auto' or 'classical', got {covariance!r}")
     order, speed, f, v_scale, A = _prepare(v, f, order)
+    signed = np.asarray(v, dtype=float).ravel()
     U, sv, Vt = np.linalg.svd(A, full_matrices=False)
     beta_scaled = np.linalg.lstsq(A, f, rcond=None)[0]
     residual = f - A @ beta_scaled
     cost = float(residual @ residual)
     dof = speed.size - order
     D = _unscale(order, v_scale)
-    if dof > 0 and sv[-1] > 0:
+    beta = beta_scaled * D
+    if not (np.all(np.isfinite(beta)) and math.isfinite(cost)):
+        raise InputError("data: the least-squares fit is not finite (values too large in v or f)")
+    regular = dof > 0 and sv[-1] > 0
+    if regular:
         sigma2 = cost / dof
         cov_scaled = sigma2 * (Vt.T / sv**2) @ Vt
-        cov = D[:, None] * cov_scaled * D[None, :]
-        std = np.sqrt(np.clip(np.diag(cov), 0, None))
+        cov_classical = D[:, None] * cov_scaled * D[None, :]
     else:
-        cov = np.full((order, order), np.nan)
-        std = np.full(order, np.nan)
+        cov_classical = np.full((order, order), np.nan)
+    checks, diagnostics = stribeck_checks(signed, residual, order, alpha)
+    validated = all(passed for passed, _ in checks.values())
+    cov, kind, extra = cov_classical, "classical", []
+    if not validated and covariance == "auto":
+        kind = "newey-west"
+        if regular:
+            by_speed = np.argsort(speed, kind="stable")
+            hac_scaled, bandwidth = newey_west_covariance(A[by_speed], residual[by_speed])
+            cov = D[:, None] * hac_scaled * D[None, :]
+            extra.append(f"the standard deviations are Newey-West (HAC in the order of |v|, bandwidth {bandwidth} "
+                         f"points) because the residual checks fail: they hold for the residuals' correlation, "
+                         f"about the best polynomial of this order, not for a curve it does not describe")
+    std = np.sqrt(np.clip(np.diag(cov), 0, None))
+    result_verdict = verdict(bool(np.all(np.isfinite(beta))), checks, extra)
     return PolynomialFit(
-        beta=beta_scaled * D, std=std, cov=cov, order=order, range=(float(speed.min()), float(speed.max())),
+        beta=beta, std=std, cov=cov, order=order, range=(float(speed.min()), float(speed.max())),
         rms=float(np.sqrt(cost / speed.size)), max_error=float(np.max(np.abs(residual))), cost=cost,
-        n_points=int(speed.size), condition=float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf, v_scale=v_scale)
+        n_points=int(speed.size), condition=float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf, v_scale=v_scale,
+        covariance=kind, cov_classical=cov_classical, verdict=result_verdict, diagnostics=diagnostics)
 
 
 def fit_polynomial_constrained(v, f, order: int, positive: bool = True, monotone=None,

@@ -91,7 +91,7 @@ def grid(v_max: float, points: int) -> np.ndarray:
 def ls_fit_on_range(v_max: float, order: int, points: int, params: StribeckParameters = THESIS_STRIBECK):
     """Least-squares fit of order ``order`` to the true curve sampled on ``grid(v_max, points)``."""
     v = grid(v_max, points)
-    return fit_polynomial(v, stribeck_curve(v, params), order)
+    return fit_polynomial(v, stribeck_curve(v, params), order, covariance="classical")  # the thesis' setting
 
 
 def coefficient_mismatch(beta) -> float:
@@ -126,7 +126,8 @@ def run(context: StudyContext) -> dict:
     v_max = choose_v_max(settings)
     v = grid(v_max, settings.points)
     s_true = stribeck_curve(v, truth)
-    fits = {n: fit_polynomial(v, s_true, n) for n in settings.orders}
+    # the residual of a noise-free curve is the approximation error; the table shows the classical std it implies
+    fits = {n: fit_polynomial(v, s_true, n, covariance="classical") for n in settings.orders}
     fit4 = fits[THESIS_ORDER]
     rel4 = fit4.beta / thesis_beta - 1
     notes_fit = ls_fit_on_range(settings.notes_v_max, THESIS_ORDER, settings.points, truth)

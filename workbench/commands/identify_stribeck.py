@@ -1,7 +1,9 @@
 """``workbench identify stribeck``: least squares of the polynomial Stribeck approximator (eq. 5.15).
 
 ``workbench identify stribeck --data FILE.csv [--order N] [--range VMIN:VMAX] [--json OUT]``; the CSV has
-columns ``v`` (m/s; only ``|v|`` is used) and ``f`` (N).
+columns ``v`` (m/s; ``|v|`` enters the curve, the sign only the direction check) and ``f`` (N). The result carries
+the verdict of :func:`identification.stribeck_fit.stribeck_checks` (residuals sorted by ``|v|`` white, independent
+of the direction of motion, at the noise level of repeated speeds); exit 0 only when validated, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -72,9 +74,9 @@ def run(args) -> int:
         if not keep.any():
             raise InputError(f"--range {vmin:g}:{vmax:g}: no samples with |v| in the range "
                              f"(the data's |v| spans {speed.min():g} to {speed.max():g} m/s)")
-        speed, f = speed[keep], f[keep]
+        v, speed, f = v[keep], speed[keep], f[keep]
     try:
-        fit = fit_polynomial(speed, f, order)
+        fit = fit_polynomial(v, f, order)
     except InputError as error:
         raise InputError(f"data {args.data.name}: {error}") from None
     fit_range = list(args.v_range) if args.v_range is not None else [float(speed.min()), float(speed.max())]
@@ -85,10 +87,12 @@ def run(args) -> int:
         print(f"  {name:<8} = {beta:<14.6g} +- {std:<12.3g} {unit}")
     print(f"RMS residual {fit.rms:.4g} N; Delta_S (largest |residual|, eq. 5.16) {fit.max_error:.4g} N; "
           f"condition of the scaled regressor {fit.condition:.3g}")
+    print(f"standard deviations: {'classical' if fit.covariance == 'classical' else 'Newey-West (HAC in |v| order)'}")
+    print(fit.verdict.report())
     payload = fit.to_json()
     payload["range"] = fit_range
     payload["data"] = str(args.data)
     if args.json is not None:
         write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
-    return 0
+    return fit.verdict.exit_code
