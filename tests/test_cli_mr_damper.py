@@ -35,9 +35,12 @@ def record(tmp_path_factory):
 
 
 def test_identify_mr_damper_writes_named_estimates_with_std(record, tmp_path, capsys):
+    # the workbench's own damper holds the velocity over each sample: forward differences are its velocity
     out = tmp_path / "mr.json"
-    assert main(["identify", "mr-damper", "--data", str(record["path"]), "--json", str(out)]) == 0
+    assert main(["identify", "mr-damper", "--data", str(record["path"]), "--velocity", "forward",
+                 "--json", str(out)]) == 0
     result = json.loads(out.read_text())
+    assert result["velocity"] == "forward" and result["success"] and result["covariance"] == "classical"
     assert set(result["params"]) == set(PARAMETER_NAMES) == set(result["std"])
     for name in PARAMETER_NAMES:
         true = getattr(THESIS_DAMPER, name)
@@ -45,7 +48,16 @@ def test_identify_mr_damper_writes_named_estimates_with_std(record, tmp_path, ca
         assert abs(result["params"][name] - true) < 5 * result["std"][name] + 1e-9 * true
     assert result["rms_residual"] == pytest.approx(1.0, rel=0.1)  # the noise level
     printed = capsys.readouterr().out
-    assert "sigma_b" in printed and "+-" in printed
+    assert "sigma_b" in printed and "+-" in printed and "verdict: converged and validated" in printed
+
+
+def test_default_central_differences_flag_a_held_velocity_record(record, tmp_path, capsys):
+    # the default reads x as a continuous motion; a record whose velocity jumps at every sample does not fit it
+    out = tmp_path / "mr.json"
+    assert main(["identify", "mr-damper", "--data", str(record["path"]), "--json", str(out)]) == 1
+    result = json.loads(out.read_text())
+    assert result["velocity"] == "central" and not result["validated"] and result["covariance"] == "newey-west"
+    assert any("not white" in w for w in result["warnings"])
 
 
 @pytest.mark.parametrize("columns, fragment", [

@@ -33,7 +33,7 @@ def _samples(points=400, v_max=V_MAX):
 @pytest.mark.parametrize("order", [1, 2, 4, 6])
 def test_ls_coefficients_match_an_independent_polyfit(order):
     v, f = _samples()
-    fit = fit_polynomial(-v, f, order)  # the sign of v is ignored
+    fit = fit_polynomial(-v, f, order, covariance="classical")  # the sign of v is ignored
     reference = np.polynomial.polynomial.polyfit(v, f, order - 1)
     np.testing.assert_allclose(fit.beta, reference, rtol=1e-7)
     # covariance sigma^2 (A^T A)^-1 from the unscaled normal equations, an independent route
@@ -44,6 +44,10 @@ def test_ls_coefficients_match_an_independent_polyfit(order):
     np.testing.assert_allclose(fit.std, np.sqrt(np.diag(cov)), rtol=1e-5)
     assert fit.rms == pytest.approx(np.sqrt(np.mean(residual**2)), rel=1e-7)
     assert fit.names == tuple(f"beta_{i}" for i in range(1, order + 1))
+    # a noise-free curve leaves the approximation error, smooth in |v|: not validated, Newey-West std by default
+    auto = fit_polynomial(-v, f, order)
+    assert not auto.verdict.validated and auto.covariance == "newey-west"
+    np.testing.assert_allclose(auto.cov_classical, fit.cov, rtol=1e-12)
 
 
 def test_noise_free_polynomial_is_recovered_exactly():
@@ -157,10 +161,12 @@ def _curve_csv(tmp_path, v_max=V_MAX, points=300):
 def test_cli_fits_and_writes_json(tmp_path, capsys):
     csv_path = _curve_csv(tmp_path)
     json_path = tmp_path / "out" / "fit.json"
-    assert main(["identify", "stribeck", "--data", str(csv_path), "--order", "4", "--json", str(json_path)]) == 0
+    # the noise-free exponential curve is not a quartic: an estimate, not validated (exit 1)
+    assert main(["identify", "stribeck", "--data", str(csv_path), "--order", "4", "--json", str(json_path)]) == 1
     text = capsys.readouterr().out
-    assert "beta_4" in text and "Delta_S" in text
+    assert "beta_4" in text and "Delta_S" in text and "higher --order" in text
     payload = json.loads(json_path.read_text())
+    assert not payload["validated"] and not payload["success"] and payload["covariance"] == "newey-west"
     v = np.linspace(0.0, V_MAX, 300)
     reference = np.polynomial.polynomial.polyfit(v, stribeck_curve(v), 3)
     np.testing.assert_allclose([payload["beta"][f"beta_{i}"] for i in range(1, 5)], reference, rtol=1e-7)
@@ -169,7 +175,7 @@ def test_cli_fits_and_writes_json(tmp_path, capsys):
     assert payload["rms"] > 0 and payload["max_error"] >= payload["rms"]
 
     ranged = tmp_path / "ranged.json"
-    assert main(["identify", "stribeck", "--data", str(csv_path), "--range", "1e-3:4e-3", "--json", str(ranged)]) == 0
+    assert main(["identify", "stribeck", "--data", str(csv_path), "--range", "1e-3:4e-3", "--json", str(ranged)]) == 1
     payload = json.loads(ranged.read_text())
     assert payload["range"] == [1e-3, 4e-3] and payload["order"] == 4
     keep = (v >= 1e-3) & (v <= 4e-3)
@@ -205,3 +211,72 @@ def test_torsional_rejects_the_stribeck_flags(tmp_path, capsys):
     csv_path = _curve_csv(tmp_path)
     assert main(["identify", "torsional", "--data", str(csv_path), "--order", "3"]) == 2
     assert "identify stribeck" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------- verdict on foreign records
+def _foreign_curve(v, F_S=35.0, F_C=20.0, V_S=0.02, sigma_S=1.3):
+    """Eq. 5.5 written out in numpy, at magnitudes of a large stage (tens of N, cm/s), not the thesis'."""
+    return F_C + (F_S - F_C) * np.exp(-(np.abs(v) / V_S) ** sigma_S)
+
+
+def test_verdict_accepts_the_right_shape_and_rejects_the_wrong_one():
+    rng = np.random.default_rng(0)
+    beta = np.array([30.0, -400.0, 3000.0])
+    accepted, covered = [], []
+    for _ in range(60):
+        v = rng.uniform(-0.1, 0.1, 200)
+        f = np.polynomial.polynomial.polyval(np.abs(v), beta) + 0.5 * rng.standard_normal(v.size)
+        fit = fit_polynomial(v, f, 3)
+        accepted.append(fit.verdict.validated)
+        covered.append(np.abs(fit.beta - beta) <= 2 * fit.std)
+    assert np.mean(accepted) >= 0.9  # two checks at alpha = 0.01 each
+    assert 0.88 <= np.mean(covered) <= 0.99
+    v = rng.uniform(-0.1, 0.1, 300)
+    fit = fit_polynomial(v, _foreign_curve(v) + 0.5 * rng.standard_normal(v.size), 2)  # a line through a Stribeck dip
+    assert not fit.verdict.validated and fit.verdict.exit_code == 1 and fit.covariance == "newey-west"
+    assert any("sorted by |v| are correlated" in w for w in fit.verdict.warnings)
+    assert np.all(np.isfinite(fit.std)) and not np.allclose(fit.std, np.sqrt(np.diag(fit.cov_classical)))
+
+
+def test_verdict_sees_asymmetric_friction_and_lack_of_fit_at_repeated_speeds():
+    rng = np.random.default_rng(1)
+    v = rng.uniform(-0.1, 0.1, 400)
+    f = _foreign_curve(v) + 1.5 * np.sign(v) + 0.3 * rng.standard_normal(v.size)  # +-1.5 N with the direction
+    fit = fit_polynomial(v, f, 8)
+    assert fit.verdict.checks["residuals_independent_of_direction"] is False
+    assert any("asymmetric" in w for w in fit.verdict.warnings)
+    speeds = np.repeat(np.linspace(0.004, 0.1, 25), 6)
+    f = _foreign_curve(speeds) + 0.05 * rng.standard_normal(speeds.size)
+    fit = fit_polynomial(speeds, f, 3)
+    assert fit.verdict.checks["fit_at_noise_level"] is False and fit.diagnostics["lack_of_fit_p_value"] < 0.01
+    assert fit.diagnostics["direction_p_value"] is None  # one direction only: the check is not run
+    fit = fit_polynomial(speeds, np.polynomial.polynomial.polyval(speeds, [20, -50, 90])
+                         + 0.05 * rng.standard_normal(speeds.size), 3)
+    assert fit.verdict.checks["fit_at_noise_level"] is True
+    with pytest.raises(InputError, match="covariance"):
+        fit_polynomial(speeds, f, 3, covariance="sandwich")
+
+
+def test_too_few_points_are_never_validated():
+    fit = fit_polynomial([1e-3, 2e-3, 3e-3, 4e-3, 5e-3], [1.0, 0.9, 0.85, 0.8, 0.82], 2)
+    assert not fit.verdict.validated and "too few" in fit.verdict.warnings[0]
+
+
+def test_cli_validated_exit_0_and_overflowing_values_exit_2(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    v = rng.uniform(-0.1, 0.1, 250)
+    f = np.polynomial.polynomial.polyval(np.abs(v), [30.0, -400.0, 3000.0]) + 0.5 * rng.standard_normal(v.size)
+    rows = "\n".join(f"{a!r},{b!r}" for a, b in zip(v.tolist(), f.tolist()))
+    csv_path = _write(tmp_path / "stage.csv", "v,f\n" + rows + "\n")
+    json_path = tmp_path / "fit.json"
+    assert main(["identify", "stribeck", "--data", str(csv_path), "--order", "3", "--json", str(json_path)]) == 0
+    payload = json.loads(json_path.read_text())
+    assert payload["validated"] and payload["success"] and payload["converged"] and payload["warnings"] == []
+    assert payload["covariance"] == "classical" and "verdict: converged and validated" in capsys.readouterr().out
+    for bad in ("v,f\n0.01,1\n0.02,1e308\n0.03,1\n0.04,2\n", "v,f\n1e308,1\n0.02,2\n0.03,1\n0.04,2\n"):
+        target = tmp_path / "bad.json"
+        code = main(["identify", "stribeck", "--data", str(_write(tmp_path / "bad.csv", bad)), "--order", "2",
+                     "--json", str(target)])
+        err = capsys.readouterr().err
+        assert code == 2 and "too large" in err and err.count("\n") == 1, err
+        assert not target.exists()
