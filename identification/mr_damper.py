@@ -4,19 +4,26 @@ with adaptive observer (4.73-4.76), and the 10-term polynomial inverse model (4.
 Batch least squares
     The force (4.7) is linear in ``theta_M = [sigma_a, sigma_0, sigma_1 a_0, sigma_1 + sigma_2, sigma_b]``
     once the internal state ``z`` is known, and ``z`` (4.6, from 0) depends only on ``a_0`` and the
-    velocity record. So the six physical parameters are found by *variable projection*: for each ``a_0``,
+    displacement record. So the six physical parameters are found by *variable projection*: for each ``a_0``,
     ``z(a_0)`` comes from one compiled rollout and ``theta_M`` from a linear least-squares solve; the
     residual sum of squares is minimised over ``log a_0`` (a log-spaced scan, then bounded Brent). The
     physical parameters follow from 4.7 (``sigma_1 = theta_3 / a_0``, ``sigma_2 = theta_4 - sigma_1``).
-    Standard deviations are ``sqrt(diag(s^2 (J^T J)^-1))``, ``s^2 = RSS / (N - 6)``, ``J`` the exact
-    Jacobian of the model force with respect to the six physical parameters (CasADi AD, ``dz/da_0`` by
-    the exact sensitivity of the ``z`` step).
+    ``J`` is the exact Jacobian of the model force with respect to the six physical parameters (CasADi AD,
+    ``dz/da_0`` by the exact sensitivity of the ``z`` step). Standard deviations: ``sqrt(diag(s^2 (J^T J)^-1))``,
+    ``s^2 = RSS / (N - 6)``, when the fit is validated; the Newey-West covariance
+    (:func:`identification.covariance.newey_west_covariance`), which holds for coloured residuals, when not.
+    The verdict: residuals white and independent of the (prewhitened) velocity and voltage at ``alpha = 0.01``,
+    and at the force's noise level where it can be estimated (:func:`force_noise_level`).
 
-Velocity from displacement
-    The damper model holds the velocity over each sample, so the velocity of sample ``k`` is
-    ``(x_{k+1} - x_k) / h`` (default ``velocity="forward"``; the last sample is dropped); this is exact
-    for data simulated by :mod:`workbench.plants.mr_damper`. ``velocity="central"`` uses
-    ``numpy.gradient`` (second order, no lag) for measured data.
+Velocity and internal state
+    The velocity in the force (4.5) is the one *at* the sample: a measured ``xdot`` column, or by default
+    central differences of ``x`` (``velocity="central"``, second order, no lag). ``z`` follows the
+    displacement: where the velocity keeps its sign ``dz/dx = 1 - a_0 sgn(xdot) z``, so the exponential step
+    along a displacement leg is exact for a continuous damper; each sample interval is split at the turning
+    points of the cubic Hermite interpolant (:func:`displacement_legs`). ``velocity="forward"``,
+    ``(x_{k+1} - x_k) / h`` held over the sample (the last sample dropped), is exact only for data simulated by
+    :mod:`workbench.plants.mr_damper` (the study ``mr-identification``); a :class:`DamperData` built directly
+    from a velocity holds it over each sample likewise.
 """
 
 from __future__ import annotations

@@ -8,7 +8,9 @@ The thesis replaces the nonlinearly parameterised Stribeck function (eq. 5.5)
 whose coefficients enter linearly and can be adapted on line. On a closed interval the
 approximation error ``delta_S = s - s*`` is bounded, ``sup |delta_S| <= Delta_S`` (eq. 5.16).
 
-* :func:`fit_polynomial`: ordinary least squares of eq. 5.15 with coefficient covariance.
+* :func:`fit_polynomial`: ordinary least squares of eq. 5.15 with coefficient covariance and a verdict
+  (:func:`stribeck_checks`: residuals sorted by ``|v|`` white, independent of the direction of motion, at the
+  scatter of repeated speeds; classical covariance when validated, Newey-West in ``|v|`` order when not).
 * :func:`fit_polynomial_constrained`: the same cost with ``s* >= 0`` (and optionally ``s*``
   non-increasing) on a dense grid of the range, solved by cvxpy.
 * :func:`fit_exponential`: nonlinear least squares of eq. 5.5 for ``F_S, F_C, V_S, sigma_S``, a
