@@ -1,0 +1,247 @@
+"""Study ``identification-robustness`` (beyond the thesis): do the identifiers hold on records they did not make?
+
+Every identifier is run on seeded draws of records from independent simulators
+(:mod:`workbench.testing`: written from the equations, sharing no code with the library's models,
+integrated finer, at magnitudes far from the thesis'), once on well-specified records and once on
+mis-specified ones. Per identifier and record kind the study reports
+
+* the success rate: on well-specified records, every parameter within 5 % of the truth; on
+  mis-specified ones, the verdict "not validated" (the identifier said the model does not fit);
+* the median and worst relative parameter error (the largest over the parameters of a draw);
+* the coverage of the +-2 sigma intervals, pooled over parameters and draws (near 95 % when the
+  standard deviations are honest);
+* the rate of "not validated": the false-alarm rate on well-specified records (it should be near the
+  checks' level; each identifier runs several checks at alpha = 0.01) and the detection rate on
+  mis-specified ones.
+
+Rates carry 95 % Wilson score intervals. Each draw has its own seed
+(``numpy.random.SeedSequence(seed).spawn``), so the tables do not depend on the order of the draws.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from studies._common import check
+
+TITLE = ("Identification robustness: each identifier on records of independent simulators at other magnitudes, "
+         "well-specified and mis-specified (beyond the thesis)")
+
+
+@dataclass(frozen=True)
+class Case:
+    """One identifier on one kind of record.
+
+    Attributes
+    ----------
+    identifier : str
+        Which identifier (e.g. ``"MR damper (batch LS)"``).
+    record : str
+        What made the records (e.g. ``"LuGre-type damper, continuous time"``).
+    well_specified : bool
+        Whether the identifier's model can describe the records.
+    trial : callable
+        ``trial(rng) -> dict`` with ``validated``, ``converged`` and, when well specified,
+        ``relative_error`` and ``covered`` (dicts by parameter name).
+    draws : int
+        Draws of a full run.
+    quick_draws : int
+        Draws with ``--quick``.
+    """
+
+    identifier: str
+    record: str
+    well_specified: bool
+    trial: Callable[[np.random.Generator], dict]
+    draws: int
+    quick_draws: int
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion (``(nan, nan)`` for ``n = 0``)."""
+    if n == 0:
+        return math.nan, math.nan
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def rate(flags) -> dict:
+    """``{"rate", "low", "high", "count", "n"}`` of a list of booleans."""
+    flags = [bool(f) for f in flags]
+    low, high = wilson_interval(sum(flags), len(flags))
+    return {"rate": sum(flags) / len(flags) if flags else math.nan, "low": low, "high": high,
+            "count": sum(flags), "n": len(flags)}
+
+
+# ---------------------------------------------------------------------------------------------- Stribeck trials
+STRIBECK_ORDER = 4
+
+
+def stribeck_polynomial_trial(rng: np.random.Generator) -> dict:
+    """A well-specified Stribeck record: a decreasing-then-flat polynomial curve of order 4 at random scale."""
+    from identification.stribeck_fit import fit_polynomial
+
+    force_scale = float(np.exp(rng.uniform(np.log(1e-2), np.log(1e3))))
+    v_max = float(np.exp(rng.uniform(np.log(1e-4), np.log(1.0))))
+    # s(x) = F (1 + a (1 - x)^3 + b x), x = |v| / v_max in [0, 1]: positive, well scaled, all four terms present
+    a, b = rng.uniform(0.5, 2.0), rng.uniform(0.1, 1.0)
+    coefficients_x = np.array([1 + a, -3 * a + b, 3 * a, -a]) * force_scale
+    beta = coefficients_x / v_max ** np.arange(STRIBECK_ORDER)
+    n = int(rng.integers(100, 400))
+    v = rng.uniform(-v_max, v_max, n)
+    clean = np.polynomial.polynomial.polyval(np.abs(v), beta)
+    noise_std = 0.01 * force_scale
+    fit = fit_polynomial(v, clean + noise_std * rng.standard_normal(n), STRIBECK_ORDER)
+    names = [f"beta_{i + 1}" for i in range(STRIBECK_ORDER)]
+    # relative errors on the curve's scale: beta_i v_max^(i-1) / force_scale (coefficients can be near zero)
+    scale = force_scale / v_max ** np.arange(STRIBECK_ORDER)
+    error = (fit.beta - beta) / scale
+    return {"relative_error": dict(zip(names, error.tolist())),
+            "covered": dict(zip(names, (np.abs(fit.beta - beta) <= 2 * fit.std).tolist())),
+            "converged": fit.verdict.converged, "validated": fit.verdict.validated,
+            "warnings": list(fit.verdict.warnings)}
+
+
+def stribeck_exponential_trial(rng: np.random.Generator) -> dict:
+    """A mis-specified record: the exponential Stribeck curve (eq. 5.5) with a sharp drop, fitted by order 4."""
+    from identification.stribeck_fit import fit_polynomial
+
+    F_C = float(np.exp(rng.uniform(np.log(1e-2), np.log(1e3))))
+    F_S = F_C * rng.uniform(1.5, 3.0)
+    V_S = float(np.exp(rng.uniform(np.log(1e-5), np.log(1e-2))))
+    sigma_S = rng.uniform(0.5, 2.0)
+    v_max = 20 * V_S
+    n = int(rng.integers(200, 400))
+    v = rng.uniform(-v_max, v_max, n)
+    clean = F_C + (F_S - F_C) * np.exp(-(np.abs(v) / V_S) ** sigma_S)
+    fit = fit_polynomial(v, clean + 0.005 * F_C * rng.standard_normal(n), STRIBECK_ORDER)
+    return {"converged": fit.verdict.converged, "validated": fit.verdict.validated,
+            "warnings": list(fit.verdict.warnings)}
+
+
+def _cases() -> list[Case]:
+    from studies.mr_robustness import bouc_wen_trial, mr_robustness_trial
+
+    cases = [
+        Case("Stribeck polynomial (LS, order 4)", "polynomial curve + white noise", True,
+             stribeck_polynomial_trial, 100, 20),
+        Case("Stribeck polynomial (LS, order 4)", "exponential curve (eq. 5.5), sharp drop", False,
+             stribeck_exponential_trial, 100, 20),
+        Case("MR damper (batch LS)", "LuGre-type damper, continuous time", True,
+             mr_robustness_trial, 50, 4),
+        Case("MR damper (batch LS)", "Bouc-Wen damper, continuous time", False, bouc_wen_trial, 20, 2),
+    ]
+    return cases
+
+
+def _summary(case: Case, trials: list[dict]) -> dict:
+    summary = {"identifier": case.identifier, "record": case.record, "well_specified": case.well_specified,
+               "draws": len(trials), "not_validated": rate(not t["validated"] for t in trials),
+               "converged": rate(t["converged"] for t in trials),
+               "seconds_per_draw": float(np.mean([t["seconds"] for t in trials]))}
+    if case.well_specified:
+        worst = np.array([max(abs(e) for e in t["relative_error"].values()) for t in trials])
+        summary["within_5_percent"] = rate(worst <= 0.05)
+        summary["median_error"] = float(np.median(worst))
+        summary["worst_error"] = float(np.max(worst))
+        summary["coverage_2sigma"] = rate(c for t in trials for c in t["covered"].values())
+        summary["success"] = summary["within_5_percent"]
+    else:
+        summary["success"] = summary["not_validated"]
+    return summary
+
+
+def _percent(entry: dict) -> str:
+    return f"{100 * entry['rate']:.0f} % [{100 * entry['low']:.0f}, {100 * entry['high']:.0f}]"
+
+
+def run(context) -> dict:
+    """Run every case's draws, then the tables, checks and a figure."""
+    cases = _cases()
+    rec = context.recording
+    root = np.random.SeedSequence(context.seed)
+    summaries, outcomes = [], {}
+    for index, (case, case_seed) in enumerate(zip(cases, root.spawn(len(cases)))):
+        draws = case.quick_draws if context.quick else case.draws
+        trials = []
+        for k, draw_seed in enumerate(case_seed.spawn(draws)):
+            start = time.perf_counter()
+            outcome = case.trial(np.random.default_rng(draw_seed))
+            outcome["seconds"] = time.perf_counter() - start
+            trials.append(outcome)
+        summary = _summary(case, trials)
+        summaries.append(summary)
+        key = f"{case.identifier} / {case.record}"
+        outcomes[key] = [{k: v for k, v in t.items() if k in ("validated", "converged", "relative_error", "covered",
+                                                               "warnings", "seconds")} for t in trials]
+        worst = [max(abs(e) for e in t["relative_error"].values()) if case.well_specified else math.nan
+                 for t in trials]
+        rec.log_series(f"robustness/case_{index}/worst_relative_error", np.arange(draws), np.array(worst),
+                       timeline="iteration")
+        rec.log_series(f"robustness/case_{index}/validated", np.arange(draws),
+                       np.array([float(t["validated"]) for t in trials]), timeline="iteration")
+        context.progress(f"{key}: {draws} draws, success {_percent(summary['success'])}")
+
+    columns = ["record", "well specified", "draws", "success (95 % CI)", "median error", "worst error",
+               "+-2 sigma coverage", "not validated (false alarm / detection)", "s per draw"]
+    rows = {}
+    for s in summaries:
+        rows[f"{s['identifier']}: {s['record']}"] = [
+            s["record"], "yes" if s["well_specified"] else "no", s["draws"], _percent(s["success"]),
+            f"{100 * s['median_error']:.2g} %" if s["well_specified"] else "-",
+            f"{100 * s['worst_error']:.2g} %" if s["well_specified"] else "-",
+            _percent(s["coverage_2sigma"]) if s["well_specified"] else "-",
+            _percent(s["not_validated"]), f"{s['seconds_per_draw']:.2f}"]
+    checks = []
+    for s in summaries:
+        label = f"{s['identifier']} on {s['record']}"
+        if s["well_specified"]:
+            checks.append(check(f"{label}: every parameter within 5 % (share of draws)", s["within_5_percent"]["rate"],
+                                ">= 0.9", s["within_5_percent"]["rate"] >= 0.9))
+            checks.append(check(f"{label}: +-2 sigma coverage", s["coverage_2sigma"]["rate"], "0.90-0.98",
+                                0.90 <= s["coverage_2sigma"]["rate"] <= 0.98))
+            checks.append(check(f"{label}: false-alarm rate of 'validated'", s["not_validated"]["rate"], "<= 0.1",
+                                s["not_validated"]["rate"] <= 0.1))
+        else:
+            checks.append(check(f"{label}: detected as not validated", s["not_validated"]["rate"], ">= 0.9",
+                                s["not_validated"]["rate"] >= 0.9))
+    findings = [f"{s['identifier']} on {s['record']}: success {_percent(s['success'])} of {s['draws']} draws"
+                + (f"; worst parameter error median {100 * s['median_error']:.2g} %, max {100 * s['worst_error']:.2g} %; "
+                   f"+-2 sigma coverage {_percent(s['coverage_2sigma'])}; false alarms {_percent(s['not_validated'])}"
+                   if s["well_specified"] else "")
+                for s in summaries]
+    _figure(context, summaries)
+    return {"tables": {}, "settings": {"cases": [{"identifier": c.identifier, "record": c.record,
+                                                    "well_specified": c.well_specified,
+                                                    "draws": c.quick_draws if context.quick else c.draws}
+                                                   for c in cases]},
+            "comparisons": {"Identifiers on independent records (rates with 95 % Wilson intervals)":
+                            {"columns": columns[1:], "rows": {k: v[1:] for k, v in rows.items()}}},
+            "checks": checks, "findings": findings, "extra": {"summaries": summaries, "draws": outcomes}}
+
+
+def _figure(context, summaries: list[dict]) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 0.6 * len(summaries) + 1.5))
+    labels = [f"{s['identifier']}\n{s['record']}" for s in summaries]
+    y = np.arange(len(summaries))
+    for offset, key, colour, name in ((-0.2, "success", "tab:green", "success (within 5 % / detected)"),
+                                      (0.2, "not_validated", "tab:red", "not validated")):
+        values = np.array([s[key]["rate"] for s in summaries])
+        errors = np.array([[s[key]["rate"] - s[key]["low"], s[key]["high"] - s[key]["rate"]] for s in summaries]).T
+        ax.barh(y + offset, values, height=0.38, xerr=errors, color=colour, alpha=0.8, label=name, capsize=3)
+    ax.set_yticks(y, labels, fontsize=7)
+    ax.set_xlim(0, 1)
+    ax.invert_yaxis()
+    ax.set_xlabel("share of draws (95 % Wilson interval)")
+    ax.legend(loc="lower right", fontsize=7)
+    ax.set_title("Identifiers on records of independent simulators")
+    context.save_figure(fig, "robustness_rates")
