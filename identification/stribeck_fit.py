@@ -503,8 +503,9 @@ def fit_exponential(v, f, initial: StribeckParameters | None = None) -> Stribeck
 def load_stribeck_csv(path) -> tuple[np.ndarray, np.ndarray]:
     """Load a ``v, f`` record: velocity (m/s) and friction level (N).
 
-    A header row naming ``v`` and ``f`` in any order (other columns ignored), comma separated, ``#``
-    lines and blank lines skipped.
+    The rules of every CSV the workbench reads (:mod:`workbench.io`): UTF-8 with or without BOM, a header
+    row naming ``v`` and ``f`` in any order (other columns ignored), comma separated, ``#`` lines and
+    blank lines skipped, decimal numbers with ``|value| <= 1e150`` only.
 
     Returns
     -------
@@ -514,7 +515,7 @@ def load_stribeck_csv(path) -> tuple[np.ndarray, np.ndarray]:
     Raises
     ------
     InputError
-        Missing file or columns, a non-numeric, NaN or inf entry (with its line), or no rows.
+        One line naming the file's line and column (:func:`workbench.io.read_table`).
     """
     return read_columns(path, CSV_COLUMNS)
 

@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from workbench.errors import InputError, require_positive
+from workbench.io import UNIFORM_TOLERANCE, check_uniform, read_table, sampling_interval
 
-UNIFORM_TOLERANCE = 1e-6
 KINDS = ("velocity", "displacement")
 LEVELS = ("spectral", "window-rms")
 
@@ -165,11 +165,7 @@ class Road:
         if not self.t.size == self.zr.size == self.zr_dot.size:
             raise InputError(f"road: t, zr, zr_dot have different lengths ({self.t.size}, {self.zr.size}, {self.zr_dot.size})")
         h = require_positive("road: h", self.h, "s")
-        dt = np.diff(self.t)
-        if np.any(np.abs(dt - h) > UNIFORM_TOLERANCE * h + 1e-12 * abs(self.t[-1])):
-            k = int(np.argmax(np.abs(dt - h)))
-            raise InputError(f"road: time is not uniformly sampled with step {h:.6g} s (interval {dt[k]:.6g} s after "
-                             f"sample {k}); resample the record first")
+        check_uniform(self.t, h, label="road", column="t")  # the rule of every CSV record (workbench.io)
         if abs(self.t[0]) > UNIFORM_TOLERANCE * h:
             raise InputError(f"road: time must start at 0 s, starts at {self.t[0]:.6g} s")
         _check_windows(self.windows, self.t.size * h)
@@ -273,6 +269,11 @@ def _window_weight(t, start, stop, fade, first, last):
 def load_road(path, windows: tuple = THESIS_WINDOWS) -> Road:
     """Read a road record from a CSV with columns ``t`` (s) and ``zr_dot`` (m/s) (``zr`` optional, m).
 
+    The file follows the rules of every CSV the workbench reads (:mod:`workbench.io`: UTF-8 with or without
+    BOM, header row, ``#`` and blank lines skipped, numbers only, ``|value| <= 1e150``) and ``t`` the same
+    uniform-sampling rule as every record (:func:`workbench.io.sampling_interval`), starting at 0.
+    Without ``zr``, the displacement is the trapezoidal integral of ``zr_dot`` from ``zr(0) = 0``.
+
     Parameters
     ----------
     path : str or Path
@@ -283,29 +284,22 @@ def load_road(path, windows: tuple = THESIS_WINDOWS) -> Road:
     Raises
     ------
     InputError
-        Missing file or columns, NaN/inf entries, non-uniform time, windows beyond the record.
+        One line naming the file's line and column (:func:`workbench.io.read_table`), non-uniform time or
+        time not starting at 0, windows beyond the record.
     """
-    from workbench.io import read_columns
-
-    t, zr_dot = read_columns(path, ("t", "zr_dot"))
-    zr = None
-    if "zr" in _header(path):
-        (zr,) = read_columns(path, ("zr",))
+    table = read_table(path, ("t", "zr_dot"), optional=("zr",), label="road")
+    t, zr_dot = table["t"], table["zr_dot"]
+    prefix = f"road: {table.source}"
     if t.size < 2:
-        raise InputError(f"road: {Path(path).name} needs at least 2 samples")
-    h = float(np.median(np.diff(t)))
-    if not h > 0:
-        raise InputError(f"road: column t of {Path(path).name} is not increasing")
-    if zr is None:
-        zr = np.concatenate([[0.0], np.cumsum((zr_dot[1:] + zr_dot[:-1]) * h / 2)])
+        raise InputError(f"{prefix} needs at least 2 samples, has {t.size}")
+    h = sampling_interval(t, label=prefix, column="t", line=table.line)
+    if abs(t[0]) > UNIFORM_TOLERANCE * h:
+        raise InputError(f"{prefix} line {table.line(0)}: column t must start at 0 s, starts at {t[0]!r} s "
+                         f"(subtract the start time)")
+    if "zr" in table:
+        zr = table["zr"]
+    else:
+        zr = np.empty_like(zr_dot)
+        zr[0] = 0.0
+        np.cumsum((zr_dot[1:] + zr_dot[:-1]) * (h / 2), out=zr[1:])
     return Road(t=t, zr=zr, zr_dot=zr_dot, h=h, windows=windows, description={"source": str(path)})
-
-
-def _header(path) -> list[str]:
-    import csv
-
-    with Path(path).open(newline="") as handle:
-        for line in handle:
-            if line.strip() and not line.lstrip().startswith("#"):
-                return [name.strip() for name in next(csv.reader([line]))]
-    return []
