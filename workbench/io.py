@@ -35,7 +35,7 @@ for roads):
 * When the rounding allowance exceeds ``RESOLUTION_LIMIT`` (1 %) of the step, the time column cannot
   show whether the record is uniform: refused with the hint to subtract the start time.
 
-Memory and speed: the file is read in chunks of about 4 MB of text; a chunk of plain numbers is
+Memory and speed: the file is read in chunks of about 1 MB of text; a chunk of plain numbers is
 parsed by :func:`numpy.loadtxt` (C), any other chunk (comments, quotes, text columns, an error) line by
 line by the csv module with the rules above, so the messages come from one place. Only the needed
 columns are kept, as one float64 array each: a 2-million-row road peaks at about 2x its numeric size
@@ -64,7 +64,7 @@ ROUNDING_ULPS = 4  # allowance for the double rounding of the time stamps, in ul
 RESOLUTION_LIMIT = 0.01  # largest rounding allowance accepted, as a fraction of the step
 GAP_STEPS = 1.5  # an interval longer than this many steps is a gap
 MAX_MAGNITUDE = 1e150  # largest |value| of a cell: its square stays far below the float64 maximum
-CHUNK_CHARACTERS = 1 << 22  # text read per chunk
+CHUNK_CHARACTERS = 1 << 20  # text read per chunk (about 1 MB: its parsing needs ~10 MB)
 
 _NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _NON_FINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)

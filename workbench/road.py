@@ -104,7 +104,7 @@ class RoadSettings:
         return float(self.windows[-1].stop)
 
 
-def _check_windows(windows, duration):
+def _check_windows(windows, duration, tolerance=1e-9):
     if not windows:
         raise InputError("road windows: need at least one window")
     previous = 0.0
@@ -117,7 +117,7 @@ def _check_windows(windows, duration):
         if not 0 < w.bandwidth < np.inf:
             raise InputError(f"road window {w.name!r}: bandwidth must be a finite positive number (Hz), got {w.bandwidth!r}")
         previous = w.stop
-    if duration is not None and previous > duration + 1e-9:
+    if duration is not None and previous > duration + tolerance:
         raise InputError(f"road windows end at {previous} s but the record is only {duration:.6g} s long")
 
 
@@ -168,7 +168,8 @@ class Road:
         check_uniform(self.t, h, label="road", column="t")  # the rule of every CSV record (workbench.io)
         if abs(self.t[0]) > UNIFORM_TOLERANCE * h:
             raise InputError(f"road: time must start at 0 s, starts at {self.t[0]:.6g} s")
-        _check_windows(self.windows, self.t.size * h)
+        # the record covers its last sample's interval; its length is known to the sampling tolerance
+        _check_windows(self.windows, self.t[-1] - self.t[0] + h, max(1e-9, UNIFORM_TOLERANCE * h))
 
     @property
     def n_samples(self) -> int:
