@@ -110,3 +110,21 @@ def test_window_rms_road_has_the_target_rms_in_every_window():
         assert np.sqrt(np.mean(part ** 2)) == pytest.approx(0.04, rel=1e-9)
     with pytest.raises(InputError, match="RoadSettings.level"):
         RoadSettings(level="per-window")
+
+
+def test_load_road_reads_zr_when_given_and_a_spreadsheet_export(tmp_path):
+    """A BOM, CRLF line ends, comments and an optional ``zr`` column: the file's zr is kept, not re-integrated."""
+    t = np.arange(60000) * 1e-3
+    zr_dot = 0.01 * np.cos(t)
+    zr = 0.01 * np.sin(t) + 0.5  # an offset the trapezoidal integral from 0 would not have
+    lines = ["# exported", "zr,t,zr_dot"] + [f"{c!r},{a!r},{b!r}" for a, b, c in zip(t.tolist(), zr_dot.tolist(), zr.tolist())]
+    path = tmp_path / "export.csv"
+    path.write_bytes(("\ufeff" + "\r\n".join(lines) + "\r\n").encode("utf-8"))
+    road = load_road(path)
+    np.testing.assert_array_equal(road.zr, zr)
+    np.testing.assert_array_equal(road.zr_dot, zr_dot)
+    assert road.h == pytest.approx(1e-3, rel=1e-12)
+    late = tmp_path / "late.csv"
+    late.write_text("t,zr_dot\n" + "".join(f"{k * 1e-3 + 5.0!r},0.0\n" for k in range(60000)))
+    with pytest.raises(InputError, match=r"late.csv line 2: column t must start at 0 s"):
+        load_road(late)
