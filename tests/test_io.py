@@ -125,11 +125,13 @@ def test_write_csv_then_load_csv_gives_the_same_numbers(folder, n, t0, Ts, colum
 
 @PROPERTY
 @given(cell=st.one_of(FINITE.map(repr), st.text(alphabet="0123456789+-.eE _naifINF,\u0661\u00a0", max_size=8)),
-       chunk=CHUNKS)
-def test_the_fast_parser_and_the_exact_one_agree_on_any_cell(folder, cell, chunk):
-    """numpy's C parser takes plain chunks, the csv module the rest: the same cell must get the same verdict."""
+       chunk=CHUNKS, label=st.booleans())
+def test_the_fast_parser_and_the_exact_one_agree_on_any_cell(folder, cell, chunk, label):
+    """numpy's C parser takes plain chunks, the csv module the rest: the same cell must get the same verdict
+    (``label``: a text column not read, which the C parser skips after counting the fields by their commas)."""
     written = f'"{cell}"' if "," in cell else cell  # a comma inside a cell needs quotes to stay one field
-    path = _write(folder / "cell.csv", ["a,b", f"1.0,{written}", "2.0,3.0"])
+    extra = ",label" if label else ""
+    path = _write(folder / "cell.csv", ["a,b" + extra, f"1.0,{written}" + extra, "2.0,3.0" + extra])
 
     def outcome():
         try:
@@ -382,6 +384,17 @@ def test_write_csv_refuses_what_it_cannot_write(folder):
 
 
 # ------------------------------------------------------------------------------------------------ memory
+def test_text_in_columns_not_read_stays_on_the_c_parser(folder):
+    lines = ["t,unit,u,y"] + [f"{0.01 * k!r},N m,{k}.5,-{k}e-3" for k in range(500)]
+    path = _write(folder / "units.csv", lines)
+    with mock.patch.object(wio, "_exact_chunk", side_effect=AssertionError("exact path taken")):
+        data = load_csv(path)
+    np.testing.assert_array_equal(data.u, np.arange(500) + 0.5)
+    np.testing.assert_array_equal(data.y, [float(f"-{k}e-3") for k in range(500)])
+    lines[300] = "3.0,N m,1.5"  # one field short: the comma count sends the chunk to the exact path
+    _one_line_error(lambda: load_csv(_write(folder / "units_short.csv", lines)), "line 301", "3 fields", "missing y")
+
+
 def test_reading_streams_at_most_about_twice_the_numeric_size(folder):
     """Issue 12 item 7: a loader holds the needed columns, not copies of the file (200k rows, small chunks so the
     chunk's own buffer, fixed ~10 MB at the default size, does not hide the growth; 2M rows: benchmarks/bench_csv.py)."""

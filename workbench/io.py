@@ -35,11 +35,12 @@ for roads):
 * When the rounding allowance exceeds ``RESOLUTION_LIMIT`` (1 %) of the step, the time column cannot
   show whether the record is uniform: refused with the hint to subtract the start time.
 
-Memory and speed: the file is read in chunks of about 1 MB of text; a chunk of plain numbers is
-parsed by :func:`numpy.loadtxt` (C), any other chunk (comments, quotes, text columns, an error) line by
-line by the csv module with the rules above, so the messages come from one place. Only the needed
-columns are kept, as one float64 array each: a 2-million-row road peaks at about 2x its numeric size
-(``benchmarks/bench_csv.py``).
+Memory and speed: the file is read in chunks of about 1 MB of text. A chunk of plain numbers is parsed
+by :func:`numpy.loadtxt` (C); so is a chunk with text in columns that are not read, whose field count per
+line is then taken from its commas. Any other chunk (comments, blank lines, quotes, an error) is parsed
+line by line by the csv module with the rules above, so every message comes from one place. Only the
+needed columns are kept, as one float64 array each: a 2-million-row road reads in ~1-2 s and peaks at
+about 2x its numeric size (``benchmarks/bench_csv.py``).
 """
 
 from __future__ import annotations
@@ -195,19 +196,44 @@ def _exact_chunk(lines, first_line, header, wanted, prefix):
     return [np.array(v, dtype=float) for v in values], np.array(kept, dtype=np.int64)
 
 
-def _fast_chunk(text, n_lines, width, index):
-    """The wanted columns of a chunk of plain numbers by numpy's C parser, or None to take the exact path."""
-    if text.startswith("\n") or text.endswith("\n") or "\n\n" in text:  # a blank line would shift the rows
-        return None
+def _loadtxt(text, usecols=None):
+    """numpy's C parser on a chunk, None where it refuses (the exact path then names the problem)."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=float, ndmin=2, comments=None, quotechar=None)
+            return np.loadtxt(io.StringIO(text), delimiter=",", dtype=float, ndmin=2, comments=None, quotechar=None,
+                              usecols=usecols)
     except ValueError:
         return None
-    if block.shape != (n_lines, width):
+
+
+def _fields_per_line(text: str, n_lines: int) -> np.ndarray | None:
+    """Fields on each line of an ASCII chunk without quotes (commas + 1), or None for other text."""
+    if '"' in text or not text.isascii():
         return None
-    selected = block[:, index]
+    codes = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
+    line_of_comma = np.searchsorted(np.flatnonzero(codes == 10), np.flatnonzero(codes == 44))
+    return np.bincount(line_of_comma, minlength=n_lines) + 1
+
+
+def _fast_chunk(text, n_lines, width, index):
+    """The wanted columns of a chunk of plain numbers by numpy's C parser, or None to take the exact path.
+
+    All columns numeric: one ``loadtxt`` (which checks the field count). Text in columns not read: the field
+    count of every line from its commas, then ``loadtxt`` of the wanted columns only.
+    """
+    if text.startswith("\n") or text.endswith("\n") or "\n\n" in text:  # a blank line would shift the rows
+        return None
+    block = _loadtxt(text)
+    if block is not None and block.shape == (n_lines, width):
+        selected = block[:, index]
+    else:
+        fields = _fields_per_line(text, n_lines)
+        if fields is None or fields.size != n_lines or np.any(fields != width):
+            return None
+        selected = _loadtxt(text, usecols=index)
+        if selected is None or selected.shape != (n_lines, len(index)):
+            return None
     if not np.all(np.abs(selected) <= MAX_MAGNITUDE):  # NaN, inf or too large: the exact path names it
         return None
     return [np.ascontiguousarray(selected[:, j]) for j in range(len(index))]
