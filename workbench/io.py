@@ -24,9 +24,10 @@ Uniform sampling (:func:`sampling_interval`, :func:`check_uniform`; the same rul
 for roads):
 
 * ``t`` strictly increasing; the step ``Ts`` is the median interval (or the given step of a road).
-* Every interval must lie within ``UNIFORM_TOLERANCE * Ts + 4 ulp(max |t|)`` of ``Ts``. The relative
-  tolerance 1e-5 accepts time stamps jittered by 1e-9 s on a 1 ms record (relative 1e-6 each, at most
-  ~6e-6 on an interval), refuses 1e-8 s of jitter there and any larger. The 4 ulp are the double
+* Every interval must lie within ``UNIFORM_TOLERANCE * Ts + 4 ulp(max |t|)`` of ``Ts``. On a 1 ms record
+  the relative tolerance 1e-5 is 1e-8 s: time stamps jittered by +-1e-9 s (1e-6 of the step each, so an
+  interval by at most 2e-9 s) are accepted, an interval off by more than 1e-8 s is refused (jitter of
+  +-1e-8 s on every stamp is, as soon as two neighbours move apart). The 4 ulp are the double
   rounding of the time stamps themselves (each is exact to half an ulp of its magnitude, so an interval
   and the median to one ulp each), *not* a tolerance that grows with ``|t|`` faster than the rounding
   does: at ``t ~ 1.7e9`` (epoch seconds) the allowance is 9.5e-7 s, so +-10 % jitter or a gap on a
