@@ -191,8 +191,7 @@ def test_a_cached_second_call_equals_the_first_and_a_fresh_build(short_road):
     args = (THESIS_CAR, short_road, scheme.force_law, scheme.damper_law, scheme.damper)
     clear_rollout_cache()
     first = simulate_suspension(*args)
-    entry = _LOOPS[loop_key(THESIS_CAR, scheme.force_law, scheme.damper_law, scheme.damper, 1e-3, (),
-                            short_road.n_samples)]
+    entry = _LOOPS[loop_key(THESIS_CAR, scheme.force_law, scheme.damper_law, scheme.damper, 1e-3, ())]
     again = make_scheme("lq-inverse")  # new, equal objects (as a study builds them per seed): same entry
     second = simulate_suspension(THESIS_CAR, short_road, again.force_law, again.damper_law, again.damper)
     assert len(_LOOPS) == 1 and next(iter(_LOOPS.values())) is entry
@@ -274,13 +273,12 @@ def test_a_mutated_law_object_is_rebuilt(short_road, container):
 def test_loop_key_tells_settings_apart_exactly():
     from workbench.suspension import loop_key
 
-    a = loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=10)
-    assert a == loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=10)
-    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0 + 1e-9), h=1e-3, n=10)
-    assert a != loop_key(THESIS_CAR, ConstantForce(1000.0), h=1e-3, n=10)  # same field value, other law
-    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, n=11)
-    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=5e-4, n=10)
-    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, noise_keys=("xdot",), n=10)
+    a = loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3)
+    assert a == loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3)
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0 + 1e-9), h=1e-3)
+    assert a != loop_key(THESIS_CAR, ConstantForce(1000.0), h=1e-3)  # same field value, other law
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=5e-4)
+    assert a != loop_key(THESIS_CAR, LinearDamperLaw(1000.0), h=1e-3, noise_keys=("xdot",))
     assert loop_key(THESIS_CAR, LinearDamperLaw(0.0)) != loop_key(THESIS_CAR, LinearDamperLaw(-0.0))
     assert loop_key(THESIS_CAR, _PlainGain([1.0])) is None
 

@@ -22,12 +22,14 @@ measurements only (the plant sees the true state).
 Why a discrete-time rollout: the damper's ``|xdot|``, the voltage saturation and the laws' dead zones
 and projections are not smooth, and the thesis' laws are sampled controllers; the car itself is linear
 and RK4 at 1 ms is accurate to < 1e-8 per step (module notes of the quarter car). The whole 50 s run
-(50000 samples) is one ``mapaccum`` of the one-sample Function, compiled to C with
-:func:`workbench.compile.compiled` (disk cache keyed by the one-sample Function and N). Within a process
-the loaded rollout is also kept by the loops' settings (:func:`loop_key`: types and field values of car,
-laws and damper, ``h``, noise inputs, N), so the repeated runs of a study (several road seeds, the same
-scheme) skip building the one-sample Function (10-20 ms); states and outputs are written by CasADi straight
-into the numpy arrays the run's records are views of.
+(50000 samples) is a chain of one compiled chunk, the ``mapaccum`` of the one-sample Function over
+:data:`ROLLOUT_CHUNK` samples, compiled to C with :func:`workbench.compile.compiled` (disk cache keyed by
+the one-sample Function: one library for every record length). Within a process the loaded chunk is also
+kept by the loops' settings (:func:`loop_key`: types and field values of car, laws and damper, ``h``,
+noise inputs), so the repeated runs of a study (several road seeds, the same scheme) skip building the
+one-sample Function (10-20 ms); states and outputs are written by CasADi straight into the numpy arrays
+the run's records are views of (2e6 samples: ~0.75 GB peak, where one ``mapaccum`` over all samples took
+7.5 GB to build).
 
 Step size ``h = 1`` ms (the thesis' sensors run at 1 kHz, section 4.9). The damper force is held over
 the sample, an explicit coupling whose stability needs ``h c / Mu < 2`` for the damper's viscous part
@@ -238,9 +240,14 @@ def _library_on_disk(name: str, key: str, flags: tuple[str, ...] = ROLLOUT_FLAGS
     return library if library.exists() else None
 
 
+ROLLOUT_CHUNK = 1000
+"""Samples per compiled chunk of a rollout: a run is a chain of ``ceil(N / ROLLOUT_CHUNK)`` chunk calls."""
+
+
 @lru_cache(maxsize=32)
-def _rollout(step_serialized: str, n: int) -> ca.Function:
-    key = f"{step_serialized}|n={n}"
+def _rollout_chunk(step_serialized: str) -> ca.Function:
+    """The compiled ``mapaccum`` of the step over :data:`ROLLOUT_CHUNK` samples (one library per loop kind)."""
+    key = f"{step_serialized}|n={ROLLOUT_CHUNK}"
     library = _library_on_disk("suspension_rollout", key)
     if library is not None:
         try:
@@ -248,14 +255,35 @@ def _rollout(step_serialized: str, n: int) -> ca.Function:
         except RuntimeError:  # unreadable file: let compiled() deal with it
             pass
     step = ca.Function.deserialize(step_serialized)
-    rollout = step.mapaccum("suspension_rollout", n)
-    return compiled(rollout, flags=ROLLOUT_FLAGS, key=key)
+    return compiled(step.mapaccum("suspension_rollout", ROLLOUT_CHUNK), flags=ROLLOUT_FLAGS, key=key)
+
+
+@lru_cache(maxsize=32)
+def _rollout(step_serialized: str, n: int) -> ca.Function:
+    """``n`` samples as a chain of compiled chunks; the input is padded to whole chunks with its last column.
+
+    CasADi's ``mapaccum`` over ``n`` samples builds a graph of ``n`` nodes (29 s and 7.5 GB for 2e6 samples
+    of ``lq-forward``); the chain has ``n / ROLLOUT_CHUNK`` calls and reuses one library for every length.
+    """
+    chunk = _rollout_chunk(step_serialized)
+    n_chunks = -(-n // ROLLOUT_CHUNK)
+    s0 = ca.MX.sym("s0", chunk.size1_in(0))
+    u = ca.MX.sym("u", chunk.size1_in(1), n)
+    padded = ca.horzcat(u, ca.repmat(u[:, -1], 1, n_chunks * ROLLOUT_CHUNK - n)) if n % ROLLOUT_CHUNK else u
+    state, states, outputs = s0, [], []
+    for k in range(n_chunks):
+        S, Y = chunk(state, padded[:, k * ROLLOUT_CHUNK:(k + 1) * ROLLOUT_CHUNK])
+        states.append(S)
+        outputs.append(Y)
+        state = S[:, -1]
+    return ca.Function("suspension_rollout", [s0, u], [ca.horzcat(*states)[:, :n], ca.horzcat(*outputs)[:, :n]])
 
 
 def rollout_function(step: ca.Function, n: int) -> ca.Function:
-    """The compiled ``mapaccum`` of ``step`` over ``n`` samples: ``(S0, U (nU x n)) -> (S (nS x n), Y (nY x n))``.
+    """``(S0, U (nU x n)) -> (S (nS x n), Y (nY x n))``: the step over ``n`` samples (compiled chunks).
 
-    ``S[:, k]`` is the state *after* sample ``k``; kept per process and on disk by the step's serialisation.
+    ``S[:, k]`` is the state *after* sample ``k``; the chunk is kept per process and on disk by the step's
+    serialisation.
     """
     return _rollout(step.serialize(), int(n))
 
@@ -291,8 +319,7 @@ def _object_key(obj):
     return (type(obj), *sorted((name, _value_key(value)) for name, value in attributes.items()))
 
 
-def loop_key(car, force_law, damper_law=None, damper=None, h: float = 1e-3, noise_keys: tuple[str, ...] = (),
-             n: int = 0):
+def loop_key(car, force_law, damper_law=None, damper=None, h: float = 1e-3, noise_keys: tuple[str, ...] = ()):
     """Key of the compiled rollout of a closed loop, or None when a part's settings are not plain values.
 
     Two loops have the same key exactly when their parts have the same types and the same settings (floats
@@ -304,7 +331,7 @@ def loop_key(car, force_law, damper_law=None, damper=None, h: float = 1e-3, nois
     """
     try:
         return (_object_key(car), _object_key(force_law), _object_key(damper_law), _object_key(damper),
-                float(h).hex(), tuple(noise_keys), int(n))
+                float(h).hex(), tuple(noise_keys))
     except _Uncacheable:
         return None
 
@@ -340,13 +367,16 @@ def clear_rollout_cache() -> None:
     """Forget the rollouts kept in this process (the compiled libraries stay on disk)."""
     _LOOPS.clear()
     _rollout.cache_clear()
+    _rollout_chunk.cache_clear()
 
 
 def _run_rollout(entry, s0: np.ndarray, U: np.ndarray):
     """Evaluate the rollout; returns the states at ``t_0 .. t_N`` as rows ``(N + 1, nS)`` and ``Y`` as ``(N, nY)``.
 
-    CasADi writes ``S`` (``nS x N``, column-major: one sample's state after another) straight after ``s0``
-    in one buffer, so the states *at* ``t_k`` are a view, not a copy.
+    ``entry`` holds the compiled chunk of :data:`ROLLOUT_CHUNK` samples; the chunks are chained here, each
+    writing straight into its rows of the result (CasADi's column-major ``S``, ``nS x chunk``, is one
+    sample's state after another), so the states *at* ``t_k`` are a view, not a copy. The last chunk runs
+    on the input padded with its last column, into a scratch block.
     """
     fun, buffer, trigger = entry
     n_s, n = s0.size, U.shape[1]
@@ -354,19 +384,36 @@ def _run_rollout(entry, s0: np.ndarray, U: np.ndarray):
     states = np.empty((n + 1, n_s))
     states[0] = s0
     outputs = np.empty((n, n_y))
-    if buffer is None:  # sparse inputs or outputs: the ordinary call
-        S, Y = (np.array(v, dtype=float) for v in fun(s0, U))
-        states[1:], outputs[:] = S.T, Y.T
-        return states, outputs
-    s0 = np.ascontiguousarray(s0, dtype=float)
     u = np.ascontiguousarray(U.T, dtype=float)  # rows: samples (column-major U)
+    if buffer is None:  # sparse inputs or outputs: ordinary calls
+        for start in range(0, n, ROLLOUT_CHUNK):
+            stop = min(start + ROLLOUT_CHUNK, n)
+            block = _padded(u[start:stop])
+            S, Y = (np.array(v, dtype=float) for v in fun(states[start], block.T))
+            states[start + 1:stop + 1], outputs[start:stop] = S.T[:stop - start], Y.T[:stop - start]
+        return states, outputs
     with _BUFFER_LOCK:
-        buffer.set_arg(0, memoryview(s0))
-        buffer.set_arg(1, memoryview(u.reshape(-1)))
-        buffer.set_res(0, memoryview(states[1:].reshape(-1)))  # C-contiguous rows: reshape is a view
-        buffer.set_res(1, memoryview(outputs.reshape(-1)))
-        trigger()
+        for start in range(0, n, ROLLOUT_CHUNK):
+            stop = min(start + ROLLOUT_CHUNK, n)
+            whole = stop - start == ROLLOUT_CHUNK
+            block_u = u[start:stop] if whole else _padded(u[start:stop])
+            block_s = states[start + 1:stop + 1] if whole else np.empty((ROLLOUT_CHUNK, n_s))
+            block_y = outputs[start:stop] if whole else np.empty((ROLLOUT_CHUNK, n_y))
+            buffer.set_arg(0, memoryview(np.ascontiguousarray(states[start])))
+            buffer.set_arg(1, memoryview(block_u.reshape(-1)))
+            buffer.set_res(0, memoryview(block_s.reshape(-1)))  # C-contiguous rows: reshape is a view
+            buffer.set_res(1, memoryview(block_y.reshape(-1)))
+            trigger()
+            if not whole:
+                states[start + 1:stop + 1], outputs[start:stop] = block_s[:stop - start], block_y[:stop - start]
     return states, outputs
+
+
+def _padded(rows: np.ndarray) -> np.ndarray:
+    """``rows`` (samples x inputs) extended to :data:`ROLLOUT_CHUNK` rows with its last row, C-contiguous."""
+    if rows.shape[0] == ROLLOUT_CHUNK:
+        return np.ascontiguousarray(rows)
+    return np.ascontiguousarray(np.vstack([rows, np.repeat(rows[-1:], ROLLOUT_CHUNK - rows.shape[0], axis=0)]))
 
 
 def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper_law=None, damper=None,
@@ -406,7 +453,7 @@ def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper
     Notes
     -----
     The loaded rollout is kept per process by :func:`loop_key` (the parts' types and settings, ``h``, the
-    noise inputs and N): a second call with equal settings, e.g. on another road seed, costs the compiled
+    noise inputs): a second call with equal settings, e.g. on another road seed, costs the compiled
     kernel plus ~2 ms (``benchmarks/bench_suspension.py``). Every call returns fresh arrays.
     :func:`clear_rollout_cache` forgets the loaded rollouts.
     """
@@ -428,8 +475,9 @@ def simulate_suspension(car: QuarterCarParameters, road: Road, force_law, damper
         noise[key] = values
     keys = tuple(sorted(noise))
     _check_loops(damper_law, damper)
-    entry = _cached_rollout(loop_key(car, force_law, damper_law, damper, h, keys, n),
-                            lambda: rollout_function(one_sample_function(car, force_law, damper_law, damper, h, keys), n))
+    entry = _cached_rollout(loop_key(car, force_law, damper_law, damper, h, keys),
+                            lambda: _rollout_chunk(one_sample_function(car, force_law, damper_law, damper, h, keys)
+                                                   .serialize()))
     nd, nl, nf = _n_states(damper), _n_states(damper_law), _n_states(force_law)
     s0 = np.concatenate([np.zeros(4),
                          _initial(damper, nd), _initial(damper_law, nl), _initial(force_law, nf), [0.0, 0.0]])
