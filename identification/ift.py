@@ -587,12 +587,12 @@ def _identify_plant(data: ExperimentData, rho, warm: bool) -> np.ndarray:
     result = None
     if warm:
         result = pem(two_mass_model(), record, plant_from_rho(rho), settings)
-    if result is None or not result.success:
+    if result is None or not result.converged:
         try:
             result, _ = identify_two_mass(record, dict(zip(TwoMassParameters.names, plant_from_rho(rho))), settings)
         except InputError:
             return np.asarray(rho, dtype=float)[2:]
-    if not result.success:
+    if not result.converged:  # closed loop: the input-independence test does not apply, convergence is the criterion
         return np.asarray(rho, dtype=float)[2:]
     J1, C1, J2, C2, K1 = result.x
     return np.array([J1, J2, C1, C2, K1])

@@ -27,17 +27,18 @@ class DiscreteTF:
     a: np.ndarray
     b: np.ndarray
     Ts: float
+    delay: int = 1
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """Noise-free output from rest."""
-        return ss.lfilter(np.concatenate([[0.0], self.b]), np.concatenate([[1.0], self.a]), u)
+        return ss.lfilter(np.concatenate([np.zeros(self.delay), self.b]), np.concatenate([[1.0], self.a]), u)
 
 
-def _regressors(signal_y: np.ndarray, u: np.ndarray, na: int, nb: int) -> np.ndarray:
+def _regressors(signal_y: np.ndarray, u: np.ndarray, na: int, nb: int, delay: int = 1) -> np.ndarray:
     n = u.size
-    start = max(na, nb)
+    start = max(na, nb + delay - 1)
     cols = [-signal_y[start - i:n - i] for i in range(1, na + 1)]
-    cols += [u[start - i:n - i] for i in range(1, nb + 1)]
+    cols += [u[start - i:n - i] for i in range(delay, delay + nb)]
     return np.column_stack(cols)
 
 
@@ -50,7 +51,7 @@ def _stable(a: np.ndarray) -> np.ndarray:
     return np.real(np.poly(roots))
 
 
-def arx(y, u, Ts: float, na: int = 3, nb: int = 3, iterations: int = 20) -> DiscreteTF:
+def arx(y, u, Ts: float, na: int = 3, nb: int = 3, iterations: int = 20, delay: int = 1) -> DiscreteTF:
     """ARX least squares refined by Steiglitz-McBride iterations.
 
     Plain ARX is biased when the noise enters at the output (its equation error weights the fit by
@@ -68,16 +69,32 @@ def arx(y, u, Ts: float, na: int = 3, nb: int = 3, iterations: int = 20) -> Disc
         Orders of ``A`` and ``B`` (input delay one sample).
     iterations : int
         Steiglitz-McBride passes; 0 gives plain ARX.
+    delay : int
+        Input delay in samples: 1 (``b_1 q^-1 + ...``, a zero-order hold) or 0 (``b_0 + b_1 q^-1 + ...``,
+        a direct term, as a first-order hold gives).
     """
     y = np.asarray(y, dtype=float).ravel()
     u = np.asarray(u, dtype=float).ravel()
-    start = max(na, nb)
-    theta = np.linalg.lstsq(_regressors(y, u, na, nb), y[start:], rcond=None)[0]
+    start = max(na, nb + delay - 1)
+    theta = np.linalg.lstsq(_regressors(y, u, na, nb, delay), y[start:], rcond=None)[0]
     for _ in range(iterations):
         a = _stable(np.concatenate([[1.0], theta[:na]]))
         y_f, u_f = ss.lfilter([1.0], a, y), ss.lfilter([1.0], a, u)
-        theta = np.linalg.lstsq(_regressors(y_f, u_f, na, nb), y_f[start:], rcond=None)[0]
-    return DiscreteTF(theta[:na], theta[na:], Ts)
+        theta = np.linalg.lstsq(_regressors(y_f, u_f, na, nb, delay), y_f[start:], rcond=None)[0]
+    return DiscreteTF(theta[:na], theta[na:], Ts, delay)
+
+
+def output_error_sse(y, u, Ts: float, na: int, nb: int, delay: int = 1, iterations: int = 20) -> float:
+    """Sum of squared simulation errors of a black-box ``B/A`` model fitted by Steiglitz-McBride (from rest).
+
+    An upper bound on what ``na`` poles can explain: with a flexible order it estimates the noise
+    level of a record (the check "fit at the noise level" of :mod:`identification.verdict`).
+    """
+    y = np.asarray(y, dtype=float).ravel()
+    model = arx(y, u, Ts, na, nb, iterations, delay)
+    stable = DiscreteTF(_stable(np.concatenate([[1.0], model.a]))[1:], model.b, Ts, delay)
+    e = y - stable.simulate(np.asarray(u, dtype=float).ravel())
+    return float(e @ e)
 
 
 def discrete_to_continuous(model: DiscreteTF) -> tuple[np.ndarray, np.ndarray]:

@@ -1,7 +1,9 @@
 """Grey-box prediction-error identification of physical parameters (thesis 3.5).
 
-The model is a symbolic :class:`~workbench.plants.base.LinearStateSpaceModel`; its ZOH
-discretisation and the predictor over the whole record are one CasADi Function, so the residuals and
+The model is a symbolic :class:`~workbench.plants.base.LinearStateSpaceModel`; its discretisation
+(``intersample``: ``'zoh'``, the input held over each sample as a DAC does, or ``'foh'``, the input
+interpolated linearly between samples as python-control's ``forced_response`` and MATLAB's
+``InterSample='foh'`` assume; :func:`foh_matrices`) and the predictor over the whole record are one CasADi Function, so the residuals and
 their exact Jacobian with respect to the log-parameters (and the initial state, and the innovation
 gain) come from algorithmic differentiation, compiled to C. The minimisation is
 ``scipy.optimize.least_squares`` (Levenberg-Marquardt) with that Jacobian.
@@ -16,9 +18,18 @@ Predictors (the ``noise_model`` setting):
   characteristic polynomial (:func:`stable_observer_gain`), so every predictor visited is stable; it
   starts from the output-error estimate with ``K = 0``.
 
-Covariance: ``cov(theta) = sigma^2 (J^T J)^-1`` with ``sigma^2 = SSE / (N - n_theta)``, propagated to
-the physical parameters by ``p = exp(theta)`` (delta method); the initial state and ``K`` are
-estimated jointly and their uncertainty is included in the parameters' marginal covariance.
+Covariance: ``cov(theta) = sigma^2 (J^T J)^-1`` with ``sigma^2 = SSE / (N - n_theta)`` (``classical``,
+valid when the prediction errors are white), and the Newey-West sandwich ``(J^T J)^-1 S (J^T J)^-1``
+(``robust``, :func:`identification.residuals.hac_covariance`, valid for coloured residuals), both
+propagated to the physical parameters by ``p = exp(theta)`` (delta method); the initial state and ``K``
+are estimated jointly and their uncertainty is included in the parameters' marginal covariance. The
+reported ``std`` is the classical one when the residual tests pass and the robust one when they fail
+(``PEMResult.covariance`` says which). Under a wrong structure the estimate is biased and neither
+covers the truth: such a result is not validated (:mod:`identification.verdict`).
+
+Verdict: ``converged`` is the solver's convergence with a finite covariance; ``validated`` needs white
+prediction errors independent of the input at ``alpha = 0.01`` (or a fit to rounding error on
+noise-free data); ``success`` is both.
 """
 
 from __future__ import annotations
@@ -31,7 +42,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from identification.residuals import ResidualAnalysis, fit_percent, residual_analysis
+from identification.residuals import ResidualAnalysis, fit_percent, hac_covariance, residual_analysis
+from identification.verdict import VALIDATION_ALPHA, Verdict, residual_checks, verdict
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError
 from workbench.experiment import ExperimentData
@@ -40,6 +52,8 @@ from workbench.simulation import zoh_matrices
 
 NOISE_MODELS = ("output-error", "innovations")
 INITIAL_STATES = ("estimate", "zero")
+INTERSAMPLE = ("zoh", "foh")
+EXACT_FIT = 1e-6  # residual RMS relative to the output's spread below which the record is noise-free
 
 
 @dataclass(frozen=True)
@@ -58,6 +72,10 @@ class PEMSettings:
         ``ftol``, ``xtol`` and ``gtol`` of ``least_squares``.
     max_lag : int
         Largest lag of the residual tests.
+    intersample : {'zoh', 'foh'}
+        The input between samples: held (a DAC, the default) or linearly interpolated.
+    alpha : float
+        Level of the residual tests (:data:`identification.verdict.VALIDATION_ALPHA`).
     """
 
     noise_model: str = "output-error"
@@ -65,6 +83,8 @@ class PEMSettings:
     max_nfev: int = 200
     tol: float = 1e-12
     max_lag: int = 25
+    intersample: str = "zoh"
+    alpha: float = VALIDATION_ALPHA
 
     def __post_init__(self):
         if self.noise_model not in NOISE_MODELS:
@@ -77,6 +97,10 @@ class PEMSettings:
             raise InputError(f"tol must be in (0, 1), got {self.tol!r}")
         if int(self.max_lag) != self.max_lag or self.max_lag < 1:
             raise InputError(f"max_lag must be a positive integer, got {self.max_lag!r}")
+        if self.intersample not in INTERSAMPLE:
+            raise InputError(f"intersample must be one of {', '.join(INTERSAMPLE)}, got {self.intersample!r}")
+        if not (0 < self.alpha < 1):
+            raise InputError(f"alpha must be in (0, 1), got {self.alpha!r}")
 
 
 @dataclass
@@ -88,20 +112,29 @@ class PEMResult:
     x : ndarray
         Estimated physical parameters, in ``names`` order.
     std : ndarray
-        Their standard deviations.
+        Their standard deviations from ``cov``.
     cov : ndarray
-        Their covariance matrix.
+        Their covariance matrix: ``cov_classical`` when the residual tests pass, else ``cov_robust``.
+    covariance : str
+        Which: ``'classical'`` or ``'robust (Newey-West HAC ..., L = ..)'``.
+    cov_classical, cov_robust : ndarray
+        ``sigma^2 (J^T J)^-1`` and the Newey-West sandwich (see the module notes).
+    bandwidth : int
+        Bartlett lag window ``L`` of the sandwich (samples).
+    noise_level : dict or None
+        The noise-level F test, when the caller ran one (:func:`identification.two_mass.noise_level_test`).
     names, units : tuple of str
         Parameter names and units.
     x0 : ndarray
-        Estimated (or assumed) initial state.
+        Estimated (or assumed) initial state of the predictor (for ``'foh'``, of ``x - Lambda u``,
+        see :func:`foh_matrices`).
     K : ndarray or None
         Innovation gain (``noise_model='innovations'``).
     fun : float
         Final cost ``SSE / (2 N)``.
     sigma2 : float
         Residual variance ``SSE / (N - n_theta)``.
-    success : bool
+    converged : bool
         Whether the solver converged *and* the covariance is finite.
     status : int
         ``least_squares`` status.
@@ -121,8 +154,8 @@ class PEMResult:
         N.
     settings : PEMSettings
         Settings used.
-    warnings : list of str
-        Doubts about a converged estimate (poor fit, poorly determined parameters).
+    verdict : Verdict
+        ``converged``, ``validated`` and the warnings (:mod:`identification.verdict`).
     """
 
     x: np.ndarray
@@ -134,7 +167,7 @@ class PEMResult:
     K: np.ndarray | None
     fun: float
     sigma2: float
-    success: bool
+    converged: bool
     status: int
     message: str
     nfev: int
@@ -146,7 +179,37 @@ class PEMResult:
     initial: np.ndarray = field(repr=False)
     n_samples: int = 0
     settings: PEMSettings = field(default_factory=PEMSettings)
-    warnings: list[str] = field(default_factory=list)
+    verdict: Verdict = field(default_factory=lambda: Verdict(False, False))
+    covariance: str = "classical"
+    cov_classical: np.ndarray | None = field(default=None, repr=False)
+    cov_robust: np.ndarray | None = field(default=None, repr=False)
+    bandwidth: int = 0
+    noise_level: dict | None = None
+
+    @property
+    def success(self) -> bool:
+        """Converged and validated: an estimate we can vouch for."""
+        return bool(self.converged and self.verdict.validated)
+
+    @property
+    def validated(self) -> bool:
+        """The validation checks passed."""
+        return bool(self.verdict.validated)
+
+    @property
+    def warnings(self) -> list[str]:
+        """Each failed check and each doubt, in words."""
+        return list(self.verdict.warnings)
+
+    @property
+    def std_classical(self) -> np.ndarray:
+        """Standard deviations from ``sigma^2 (J^T J)^-1`` (white residuals)."""
+        return np.sqrt(np.diag(self.cov_classical)) if self.cov_classical is not None else self.std
+
+    @property
+    def std_robust(self) -> np.ndarray:
+        """Standard deviations from the Newey-West sandwich (coloured residuals)."""
+        return np.sqrt(np.diag(self.cov_robust)) if self.cov_robust is not None else np.full(self.x.size, np.nan)
 
     @property
     def params(self) -> dict[str, float]:
@@ -162,9 +225,13 @@ class PEMResult:
     def to_json(self) -> dict:
         """The JSON written by ``workbench identify``."""
         finite = lambda v: float(v) if math.isfinite(v) else None
+        by_name = lambda values: {n: finite(v) for n, v in zip(self.names, values)}
         return {
             "params": {n: float(v) for n, v in zip(self.names, self.x)},
-            "std": {n: finite(v) for n, v in zip(self.names, self.std)},
+            "std": by_name(self.std),
+            "std_covariance": self.covariance,
+            "std_classical": by_name(self.std_classical),
+            "std_robust": by_name(self.std_robust),
             "units": dict(zip(self.names, self.units)),
             "correlation": [[finite(v) for v in row] for row in self.correlation],
             "initial_state": self.x0.tolist(),
@@ -173,27 +240,30 @@ class PEMResult:
             "fit_percent_simulation": finite(self.fit_simulation),
             "fit_percent_one_step_prediction": finite(self.fit_prediction),
             "noise_model": self.settings.noise_model,
+            "intersample": self.settings.intersample,
             "initial_params": {n: float(v) for n, v in zip(self.names, self.initial)},
             "cost": self.fun,
             "noise_variance": self.sigma2,
             "n_samples": self.n_samples,
             "residual_tests": self.analysis.summary(),
-            "success": bool(self.success),
+            "noise_level_test": self.noise_level,
+            **self.verdict.to_json(),
             "status": int(self.status),
             "message": self.message,
             "nfev": self.nfev,
             "njev": self.njev,
-            "warnings": list(self.warnings),
         }
 
     def report(self) -> str:
         """Human-readable report (the estimates only when the solver succeeded)."""
-        lines = [f"prediction-error identification, {self.n_samples} samples, noise model {self.settings.noise_model}"]
-        if not self.success:
+        lines = [f"prediction-error identification, {self.n_samples} samples, noise model {self.settings.noise_model}, "
+                 f"inter-sample {self.settings.intersample}"]
+        if not self.converged:
             lines.append(f"FAILED (status {self.status}): {self.message}")
             lines.append("no estimates are reported; check the data, or pass --initial guesses")
             return "\n".join(lines)
         lines.append(f"converged (status {self.status}) in {self.nfev} evaluations: {self.message}")
+        lines.append(f"std: {self.covariance} covariance")
         lines.append(f"{'parameter':<10}{'estimate':>14}{'std':>12}{'rel. std':>10}  unit")
         for name, value, sd, unit in zip(self.names, self.x, self.std, self.units):
             lines.append(f"{name:<10}{value:>14.5e}{sd:>12.3e}{100 * sd / abs(value):>9.2f}%  {unit}")
@@ -202,7 +272,7 @@ class PEMResult:
         lines.append(f"residual whiteness p = {a.whiteness_p_value:.3g} ({'white' if a.white else 'NOT white'}), "
                      f"input independence p = {a.independence_p_value:.3g} "
                      f"({'independent' if a.independent else 'NOT independent'}) at alpha = {a.alpha}")
-        lines += [f"warning: {w}" for w in self.warnings]
+        lines.append(self.verdict.report())
         return "\n".join(lines)
 
 
@@ -258,7 +328,52 @@ def stable_observer_gain(phi, c_row, reflection):
 
 
 @lru_cache(maxsize=16)
-def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_model: str, estimate_x0: bool):
+def foh_matrices(model: LinearStateSpaceModel, Ts: float, squarings: int = 10, order: int = 8) -> ca.Function:
+    """First-order-hold (linearly interpolated input) discretisation ``(p) -> (Phi, Gamma0, Lambda)``.
+
+    For ``u(t) = u_k + (u_{k+1} - u_k) s / Ts`` over ``s in [0, Ts]`` the exact update is
+    ``x_{k+1} = Phi x_k + (Gamma0 - Lambda) u_k + Lambda u_{k+1}`` with ``Phi = e^{A Ts}``,
+    ``Gamma0 = int_0^Ts e^{A s} ds B`` and ``Lambda = int_0^Ts e^{A (Ts - s)} B s / Ts ds``: the first
+    rows of ``expm([[A, B, 0], [0, 0, 1/Ts], [0, 0, 0]] Ts)`` (Franklin, Powell and Workman, *Digital
+    Control of Dynamic Systems*, 3rd ed., 6.3.2). The exponential is a Taylor polynomial of ``order``
+    on ``Ts / 2**squarings``, squared ``squarings`` times: symbolic in ``p``, so differentiable.
+    In the state ``xi = x - Lambda u`` the update is causal,
+    ``xi_{k+1} = Phi xi_k + (Gamma0 - Lambda + Phi Lambda) u_k`` and ``y_k = C xi_k + (D + C Lambda) u_k``:
+    the predictor runs on ``xi`` (MATLAB ``c2d(..., 'foh')`` form).
+    """
+    p = ca.SX.sym("p", model.np)
+    A, B, _, _ = model.matrices(p)
+    nx, nu = model.nx, model.nu
+    if nu != 1:
+        raise InputError(f"model: foh_matrices handles one input; {model.name} has {nu}")
+    M = ca.SX.zeros(nx + 2, nx + 2)
+    M[:nx, :nx] = A
+    M[:nx, nx] = B
+    M[nx, nx + 1] = 1.0 / Ts
+    h = Ts / 2**squarings
+    E = ca.SX.eye(nx + 2)
+    term = ca.SX.eye(nx + 2)
+    for k in range(1, order + 1):
+        term = term @ M * (h / k)
+        E = E + term
+    for _ in range(squarings):
+        E = E @ E
+    return ca.Function("foh", [p], [E[:nx, :nx], E[:nx, nx], E[:nx, nx + 1]], ["p"], ["Phi", "Gamma0", "Lambda"])
+
+
+def discrete_matrices(model: LinearStateSpaceModel, Ts: float, intersample: str, p):
+    """``Phi, Gamma, C, D`` of the causal discrete model for the inter-sample behaviour (see :func:`foh_matrices`)."""
+    _, _, c_row, d_row = model.matrices(p)
+    if intersample == "zoh":
+        phi, gamma = zoh_matrices(model, Ts)(p)
+        return phi, gamma, c_row, d_row
+    phi, gamma0, lam = foh_matrices(model, Ts)(p)
+    return phi, gamma0 - lam + phi @ lam, c_row, d_row + c_row @ lam
+
+
+@lru_cache(maxsize=16)
+def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_model: str, estimate_x0: bool,
+                       intersample: str = "zoh"):
     """Compiled ``(z, u, y) -> (e, de/dz, y_sim, K)`` over a record of ``n`` samples.
 
     ``z = [log p, x0 (if estimated), eta (if innovations)]``; the innovation gain ``K`` is the output
@@ -277,8 +392,7 @@ def _residual_function(model: LinearStateSpaceModel, Ts: float, n: int, noise_mo
     z = ca.vertcat(*([log_p] + ([x0] if estimate_x0 else []) + ([eta] if eta is not None else [])))
     nz = z.numel()
     p = ca.exp(log_p)
-    phi, gamma = zoh_matrices(model, Ts)(p)
-    _, _, c_row, d_row = model.matrices(p)
+    phi, gamma, c_row, d_row = discrete_matrices(model, Ts, intersample, p)
     gain = ca.SX.zeros(nx) if eta is None else stable_observer_gain(phi, c_row, ca.tanh(eta))
     mats = ca.vertcat(ca.vec(phi), ca.vec(gamma), ca.vec(c_row), ca.vec(d_row), gain, x0)
     setup = ca.Function("setup", [z], [mats, ca.jacobian(mats, z)])
@@ -406,7 +520,8 @@ def pem(model: LinearStateSpaceModel, data: ExperimentData, initial, settings: P
         phi = np.array(zoh_matrices(model, float(data.Ts))(first.x)[0])
         reflection = np.clip(step_down(np.real(np.poly(np.linalg.eigvals(phi)))), -0.999999, 0.999999)
         z0 = np.concatenate([np.log(first.x), first.x0 if estimate_x0 else [], np.arctanh(reflection)])
-    fun = _residual_function(model, float(data.Ts), data.n_samples, settings.noise_model, estimate_x0)
+    fun = _residual_function(model, float(data.Ts), data.n_samples, settings.noise_model, estimate_x0,
+                             settings.intersample)
     solution = _least_squares(fun, z0, data, settings)
     return _result(model, data, settings, fun, solution, p0)
 
@@ -431,10 +546,10 @@ BOUNDARY = 1 - 1e-6  # |reflection coefficient| beyond which the innovations pre
 RANK_TOLERANCE = 1e-9  # smallest singular value of the scaled Jacobian, relative to the largest
 
 
-def _covariance(jac: np.ndarray, sigma2: float) -> tuple[np.ndarray, float]:
-    """``sigma^2 (J^T J)^-1`` through the SVD of the column-scaled ``J``, and its rank measure.
+def _bread(jac: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(J^T J)^-1`` through the SVD of the column-scaled ``J``, and its rank measure.
 
-    Returns the covariance (NaN when ``J`` is numerically rank deficient) and the ratio of the
+    Returns the inverse (NaN when ``J`` is numerically rank deficient) and the ratio of the
     smallest to the largest singular value of the scaled Jacobian.
     """
     scale = np.linalg.norm(jac, axis=0)
@@ -444,7 +559,27 @@ def _covariance(jac: np.ndarray, sigma2: float) -> tuple[np.ndarray, float]:
     if ratio < RANK_TOLERANCE:
         return np.full((jac.shape[1],) * 2, np.nan), ratio
     inverse = (vt.T / singular**2) @ vt
-    return sigma2 * inverse / np.outer(scale, scale), ratio
+    return inverse / np.outer(scale, scale), ratio
+
+
+MODEL_HINT = ("more masses (a resonance the two-mass model lacks), friction, or a noise model "
+              "(--noise-model innovations)")
+INPUT_HINT = ("the inter-sample behaviour of the input (--intersample foh for a linearly interpolated input), "
+              "a delay, or more masses")
+
+
+def pem_verdict(converged: bool, analysis: ResidualAnalysis, exact: bool, doubts=(), model_hint: str = MODEL_HINT,
+                input_hint: str = INPUT_HINT) -> Verdict:
+    """The :class:`~identification.verdict.Verdict` of a PEM fit from its residual tests.
+
+    A record fitted to rounding error (``exact``: residual RMS below :data:`EXACT_FIT` of the output's
+    spread) is explained by the model: its residuals are round-off, whose tests mean nothing.
+    """
+    if exact:
+        checks = {"exact_fit": (True, "")}
+    else:
+        checks = residual_checks(analysis, model_hint, input_hint)
+    return verdict(converged, checks, doubts)
 
 
 def _result(model, data, settings, fun, solution, p0) -> PEMResult:
@@ -455,9 +590,15 @@ def _result(model, data, settings, fun, solution, p0) -> PEMResult:
     sigma2 = sse / max(n - n_z, 1)
     p = np.exp(solution.x[: model.np])
     message = solution.message
-    cov_z, rank_ratio = _covariance(jac, sigma2)
-    cov_p = cov_z[: model.np, : model.np] * np.outer(p, p)
-    std = np.sqrt(np.diag(cov_p))
+    bread, rank_ratio = _bread(jac)
+    to_p = np.outer(p, p)
+    cov_classical = (sigma2 * bread)[: model.np, : model.np] * to_p
+    if np.all(np.isfinite(bread)):
+        cov_z_robust, bandwidth = hac_covariance(jac, e, bread)
+        cov_robust = cov_z_robust[: model.np, : model.np] * to_p
+    else:
+        cov_robust, bandwidth = np.full_like(cov_classical, np.nan), 0
+    std = np.sqrt(np.diag(cov_classical))
     trusted = bool(np.all(np.isfinite(std)))
     if not trusted:
         message += (f"; the Jacobian is numerically rank deficient (singular value ratio {rank_ratio:.1e}): "
@@ -476,29 +617,48 @@ def _result(model, data, settings, fun, solution, p0) -> PEMResult:
                         f"coefficient| {np.max(np.abs(reflection)):.7f}): the data show no disturbance a noise model "
                         "can describe beyond white output noise (predictor poles pile up on the unit circle "
                         "next to the plant's slow pole); use noise_model='output-error'")
-    success = bool(solution.success and trusted and np.all(np.isfinite(p)))
-    warnings = []
+    converged = bool(solution.success and trusted and np.all(np.isfinite(p)))
+    doubts = []
     fit = fit_percent(data.y, y_sim.ravel())
-    if success and fit < 80:
-        warnings.append(f"the simulated fit is only {fit:.1f} %: a local minimum or a structure that does not "
-                        "match the rig; try other starts (--initial) or richer excitation")
-    if success:
-        poorly = [n for n, v, sd in zip(model.param_names, p, std) if sd > 0.5 * v]
+    if converged and fit < 80:
+        doubts.append(f"the simulated fit is only {fit:.1f} %: a local minimum or a structure that does not "
+                      "match the rig; try other starts (--initial) or richer excitation")
+    analysis = residual_analysis(e, data.u, settings.max_lag, settings.alpha)
+    exact = bool(np.sqrt(sse / n) <= EXACT_FIT * np.std(data.y))
+    std = np.sqrt(np.diag(cov_classical if (exact or (analysis.white and analysis.independent)) else cov_robust))
+    if converged:
+        poorly = [n for n, v, sd in zip(model.param_names, p, std) if not sd <= 0.5 * v]
         if poorly:
-            warnings.append(f"{', '.join(poorly)} poorly determined (std above 50 % of the estimate)")
+            doubts.append(f"{', '.join(poorly)} poorly determined (std above 50 % of the estimate)")
     y_pred = data.y - e
-    return PEMResult(
-        x=p, std=std, cov=cov_p, names=model.param_names, units=model.param_units, x0=np.array(x0), K=gain,
-        fun=sse / (2 * n), sigma2=sigma2, success=success, status=int(solution.status), message=message,
+    return robust_unless_validated(PEMResult(
+        x=p, std=std, cov=cov_classical, names=model.param_names, units=model.param_units, x0=np.array(x0), K=gain,
+        fun=sse / (2 * n), sigma2=sigma2, converged=converged, status=int(solution.status), message=message,
         nfev=int(solution.nfev), njev=int(solution.njev or 0),
-        fit_simulation=fit, fit_prediction=fit_percent(data.y, y_pred), warnings=warnings,
-        residuals=e, analysis=residual_analysis(e, data.u, settings.max_lag), initial=np.asarray(p0, dtype=float),
-        n_samples=n, settings=settings,
-    )
+        fit_simulation=fit, fit_prediction=fit_percent(data.y, y_pred),
+        residuals=e, analysis=analysis, initial=np.asarray(p0, dtype=float),
+        n_samples=n, settings=settings, verdict=pem_verdict(converged, analysis, exact, doubts),
+        cov_classical=cov_classical, cov_robust=cov_robust, bandwidth=bandwidth,
+    ))
+
+
+def robust_unless_validated(result: PEMResult) -> PEMResult:
+    """``result`` with ``cov``/``std`` the classical covariance when validated, else the Newey-West sandwich.
+
+    The classical ``sigma^2 (J^T J)^-1`` assumes white prediction errors; a result that is not
+    validated has coloured ones (or misses the noise level), so its standard deviations come from the
+    sandwich, which holds for coloured residuals (about the model's best approximation of the data).
+    """
+    if result.verdict.validated:
+        cov, kind = result.cov_classical, "classical"
+    else:
+        cov, kind = result.cov_robust, f"robust (Newey-West HAC sandwich, Bartlett window L = {result.bandwidth} samples)"
+    return replace(result, cov=cov, std=np.sqrt(np.diag(cov)), covariance=kind)
 
 
 def simulate_estimate(result: PEMResult, model: LinearStateSpaceModel, data: ExperimentData) -> np.ndarray:
     """Simulated output of the estimated model on ``data``'s input from the estimated ``x(0)`` (``compare``)."""
-    fun = _residual_function(model, float(data.Ts), data.n_samples, "output-error", True)
+    fun = _residual_function(model, float(data.Ts), data.n_samples, "output-error", True,
+                             result.settings.intersample)
     z = np.concatenate([np.log(result.x), result.x0])
     return evaluate(fun, z, data.u[None, :], data.y[None, :])[2].ravel()

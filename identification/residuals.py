@@ -119,3 +119,65 @@ def fit_percent(y, y_hat) -> float:
     y_hat = np.asarray(y_hat, dtype=float).ravel()
     spread = np.linalg.norm(y - y.mean())
     return float(100.0 * (1.0 - np.linalg.norm(y - y_hat) / spread)) if spread > 0 else float("nan")
+
+
+def bartlett_bandwidth(scores: np.ndarray) -> int:
+    """Andrews' (1991) automatic bandwidth of the Bartlett kernel from AR(1) fits of each score column.
+
+    ``L = 1.1447 (alpha N)^(1/3)`` with ``alpha = sum 4 rho^2 s^4 / ((1 - rho)^6 (1 + rho)^2) / sum s^4 / (1 - rho)^4``
+    (Andrews, *Econometrica* 59, 1991, eq. 6.4), capped at ``N / 4`` samples.
+    """
+    g = np.asarray(scores, dtype=float)
+    n = g.shape[0]
+    num = den = 0.0
+    for col in g.T:
+        col = col - col.mean()
+        denom = float(col[:-1] @ col[:-1])
+        if denom == 0:
+            continue
+        rho = float(np.clip(col[1:] @ col[:-1] / denom, -0.97, 0.97))
+        s4 = float(np.mean((col[1:] - rho * col[:-1]) ** 2)) ** 2
+        num += 4 * rho**2 * s4 / ((1 - rho) ** 6 * (1 + rho) ** 2)
+        den += s4 / (1 - rho) ** 4
+    alpha = num / den if den > 0 else 0.0
+    return int(min(max(np.ceil(1.1447 * (alpha * n) ** (1 / 3)), 1), n // 4))
+
+
+def hac_covariance(jac, e, bread=None, bandwidth: int | None = None) -> tuple[np.ndarray, int]:
+    """Newey-West (HAC) sandwich covariance of a least-squares estimate ``min sum e_t^2``.
+
+    ``cov = B S B`` with the bread ``B = (J^T J)^-1`` and the meat
+    ``S = sum_{|l| <= L} (1 - |l|/(L + 1)) sum_t g_t g_{t-l}^T``, ``g_t = e_t J_t^T`` (Newey and West,
+    *Econometrica* 55, 1987; Bartlett weights keep ``S`` positive semi-definite). It holds when the
+    residuals are coloured (and heteroscedastic), where ``sigma^2 (J^T J)^-1`` does not; for white
+    residuals both agree. The covariance is about the estimator's limit, the model's best approximation
+    of the data: under a wrong model structure the estimate is biased and no covariance covers that.
+
+    Parameters
+    ----------
+    jac : array_like, shape (N, n)
+        Jacobian ``de/dtheta`` at the estimate.
+    e : array_like, shape (N,)
+        Residuals.
+    bread : ndarray, shape (n, n), optional
+        ``(J^T J)^-1`` when already at hand (e.g. through a scaled SVD).
+    bandwidth : int, optional
+        ``L``; default :func:`bartlett_bandwidth`.
+
+    Returns
+    -------
+    cov : ndarray, shape (n, n)
+    bandwidth : int
+        The ``L`` used.
+    """
+    jac = np.asarray(jac, dtype=float)
+    e = np.asarray(e, dtype=float).ravel()
+    g = jac * e[:, None]
+    L = bartlett_bandwidth(g) if bandwidth is None else int(bandwidth)
+    meat = g.T @ g
+    for lag in range(1, L + 1):
+        gamma = g[lag:].T @ g[:-lag]
+        meat += (1 - lag / (L + 1)) * (gamma + gamma.T)
+    if bread is None:
+        bread = np.linalg.inv(jac.T @ jac)
+    return bread @ meat @ bread, L
