@@ -79,19 +79,21 @@ def run(context: StudyContext) -> dict:
     mean_plants = {}
     rec = context.recording
     for ratio_index, (ratio, truth) in enumerate(THESIS_PLANTS.items()):
-        estimates, stds, whites, fits, z_scores = [], [], [], [], []
+        estimates, stds, stds_robust, whites, validated, fits, z_scores = [], [], [], [], [], [], []
         for trial in range(settings.trials):
             rng = context.rng(ratio_index, trial)
             rig = VirtualECP205(truth, rng, Ts=settings.Ts, sensor=settings.sensor)
             u = gaussian_plus_steps(rng, settings.duration, settings.Ts, settings.noise_std,
                                     settings.step_amplitude, settings.hold_time)
             data = rig.run(u)
-            result, _ = identify_two_mass(data, settings=PEMSettings())
-            if not result.success:
+            result, _ = identify_two_mass(data, settings=PEMSettings())  # thesis 3.5: ZOH input, output error
+            if not result.converged:
                 raise RuntimeError(f"pem {ratio} trial {trial}: identification failed: {result.message}")
             estimates.append(result.x)
-            stds.append(result.std)
+            stds.append(result.std_classical)
+            stds_robust.append(result.std_robust)
             whites.append(result.analysis.white)
+            validated.append(result.validated)
             fits.append(result.fit_simulation)
             z_scores.append((result.x - truth.vector()) / result.std)
             entity = f"pem/{_key(ratio)}/trial_{trial}"
@@ -104,7 +106,7 @@ def run(context: StudyContext) -> dict:
                                "Fig. 3.7 (regenerated): excitation and measured motor velocity, ratio 1:1, trial 0")
                 residual_figure(result.analysis, context.figure_path("residual_analysis"))
             context.progress(f"{ratio} trial {trial + 1}/{settings.trials}: fit {result.fit_simulation:.2f} %")
-        estimates, stds, z_scores = np.array(estimates), np.array(stds), np.array(z_scores)
+        estimates, stds, stds_robust, z_scores = np.array(estimates), np.array(stds), np.array(stds_robust), np.array(z_scores)
         rec.log_series(f"pem/{_key(ratio)}/estimate_over_truth", np.arange(settings.trials), estimates / truth.vector(),
                        names=[f"{n} estimate / truth" for n in TwoMassParameters.names], timeline="iteration")
         mean = estimates.mean(axis=0)
@@ -126,6 +128,8 @@ def run(context: StudyContext) -> dict:
         extra[ratio] = {
             "truth": truth.as_dict(),
             "mean_reported_std": dict(zip(TwoMassParameters.names, stds.mean(axis=0).tolist())),
+            "mean_reported_std_robust": dict(zip(TwoMassParameters.names, stds_robust.mean(axis=0).tolist())),
+            "validated": validated,
             "empirical_std": dict(zip(TwoMassParameters.names, spread.tolist())),
             "fit_percent_simulation": fits,
             "residuals_white": whites,
@@ -152,7 +156,9 @@ def run(context: StudyContext) -> dict:
         findings.append(
             f"{ratio}: residuals passed the whiteness test (alpha 0.01) in {sum(whites)} of {len(whites)} trials "
             f"(encoder quantum {settings.sensor.resolution(settings.Ts):.3g} rad/s beside {settings.sensor.noise_std} rad/s "
-            "of white noise)."
+            "of white noise); the verdict (residual tests and the noise-level F test) validated "
+            f"{sum(validated)} of {len(validated)}. The std are the classical sigma^2 (J^T J)^-1 of validated fits "
+            "(the Newey-West sandwich for coloured residuals is in extra.mean_reported_std_robust)."
         )
     _figure_bode(context, mean_plants)
     rec.set_default_layout(
