@@ -181,7 +181,7 @@ def _open_loop_estimate(context, ratio_index, truth, settings) -> np.ndarray:
     rig = VirtualECP205(truth, rng, sensor=settings.sensor)
     data = rig.run(gaussian_plus_steps(rng, settings.duration, 0.01, 0.02, 0.03, 5.0))
     result, _ = identify_two_mass(data)
-    return result.x if result.success else np.full(5, np.nan)
+    return result.x if result.converged else np.full(5, np.nan)
 
 
 def _converged(result, truth: TwoMassParameters) -> dict:
