@@ -20,7 +20,7 @@ Predictors (the ``noise_model`` setting):
 
 Covariance: ``cov(theta) = sigma^2 (J^T J)^-1`` with ``sigma^2 = SSE / (N - n_theta)`` (``classical``,
 valid when the prediction errors are white), and the Newey-West sandwich ``(J^T J)^-1 S (J^T J)^-1``
-(``robust``, :func:`identification.residuals.hac_covariance`, valid for coloured residuals), both
+(``robust``, :func:`identification.covariance.newey_west_covariance`, valid for coloured residuals), both
 propagated to the physical parameters by ``p = exp(theta)`` (delta method); the initial state and ``K``
 are estimated jointly and their uncertainty is included in the parameters' marginal covariance. The
 reported ``std`` is the classical one when the residual tests pass and the robust one when they fail
@@ -42,7 +42,8 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import least_squares
 
-from identification.residuals import ResidualAnalysis, fit_percent, hac_covariance, residual_analysis
+from identification.covariance import newey_west_covariance
+from identification.residuals import ResidualAnalysis, fit_percent, residual_analysis
 from identification.verdict import VALIDATION_ALPHA, Verdict, residual_checks, verdict
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError
@@ -594,7 +595,7 @@ def _result(model, data, settings, fun, solution, p0) -> PEMResult:
     to_p = np.outer(p, p)
     cov_classical = (sigma2 * bread)[: model.np, : model.np] * to_p
     if np.all(np.isfinite(bread)):
-        cov_z_robust, bandwidth = hac_covariance(jac, e, bread)
+        cov_z_robust, bandwidth = newey_west_covariance(jac, e, bread)
         cov_robust = cov_z_robust[: model.np, : model.np] * to_p
     else:
         cov_robust, bandwidth = np.full_like(cov_classical, np.nan), 0

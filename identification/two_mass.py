@@ -32,6 +32,8 @@ def parse_initial(text: str) -> dict[str, float]:
         name = name.strip()
         if not sep or name not in TwoMassParameters.names:
             raise InputError(f"--initial: {item!r} is not NAME=VALUE with NAME one of {', '.join(TwoMassParameters.names)}")
+        if name in values:
+            raise InputError(f"--initial: {name} given twice")
         try:
             values[name] = float(value)
         except ValueError:

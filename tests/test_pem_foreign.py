@@ -19,7 +19,7 @@ import pytest
 import scipy.signal as ss
 
 from identification.pem import PEMSettings, _residual_function, discrete_matrices, pem
-from identification.residuals import hac_covariance
+from identification.covariance import newey_west_covariance as hac_covariance
 from identification.two_mass import identify_two_mass, torsional_robustness_trial
 from workbench.cli import main
 from workbench.errors import InputError
@@ -262,7 +262,8 @@ def test_sandwich_equals_classical_for_white_residuals_and_explicit_lag():
     e = rng.standard_normal(n)
     cov0, L = hac_covariance(X, e, bandwidth=0)
     assert L == 0
-    np.testing.assert_allclose(cov0, np.linalg.inv(X.T @ X) @ (X.T * e**2) @ X @ np.linalg.inv(X.T @ X), rtol=1e-10)
+    np.testing.assert_allclose(cov0, np.linalg.inv(X.T @ X) @ (X.T * e**2) @ X @ np.linalg.inv(X.T @ X) * n / (n - 2),
+                               rtol=1e-10)
     cov, _ = hac_covariance(X, e)
     np.testing.assert_allclose(np.diag(cov), np.diag(np.linalg.inv(X.T @ X)) * np.mean(e**2), rtol=0.15)
 
