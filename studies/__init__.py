@@ -140,5 +140,14 @@ REGISTRY: dict[str, StudyInfo] = {
             runtime_quick="~10 s",
             module="studies.gms_block_count",
         ),
+        StudyInfo(
+            name="identification-robustness",
+            title="Identification robustness (beyond the thesis): torsional PEM, Stribeck LS, MR damper and GMS on "
+                  "records of independent simulators, well-specified and mis-specified",
+            regenerates=("beyond the thesis: success rates, +-2 sigma coverage, false alarms and detections",),
+            runtime_full="~10 min",
+            runtime_quick="~1 min",
+            module="studies.identification_robustness",
+        ),
     )
 }

@@ -7,7 +7,9 @@ mis-specified ones. Per identifier and record kind the study reports
 
 * the success rate: on well-specified records, every parameter within 5 % of the truth; on
   mis-specified ones, the verdict "not validated" (the identifier said the model does not fit);
-* the median and worst relative parameter error (the largest over the parameters of a draw);
+* the median and worst relative parameter error (the largest over the parameters of a draw; for the
+  Stribeck polynomial, whose coefficients can be near zero, the largest deviation of the fitted curve over
+  the range relative to the curve's largest value);
 * the coverage of the +-2 sigma intervals, pooled over parameters and draws (near 95 % when the
   standard deviations are honest);
 * the rate of "not validated": the false-alarm rate on well-specified records (it should be near the
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from statistics import NormalDist
 from dataclasses import dataclass
 from typing import Callable
 
@@ -62,7 +65,7 @@ class Case:
     quick_draws: int
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+def wilson_interval(successes: int, n: int, z: float = NormalDist().inv_cdf(0.975)) -> tuple[float, float]:
     """95 % Wilson score interval of a binomial proportion (``(nan, nan)`` for ``n = 0``)."""
     if n == 0:
         return math.nan, math.nan
@@ -100,10 +103,12 @@ def stribeck_polynomial_trial(rng: np.random.Generator) -> dict:
     noise_std = 0.01 * force_scale
     fit = fit_polynomial(v, clean + noise_std * rng.standard_normal(n), STRIBECK_ORDER)
     names = [f"beta_{i + 1}" for i in range(STRIBECK_ORDER)]
-    # relative errors on the curve's scale: beta_i v_max^(i-1) / force_scale (coefficients can be near zero)
-    scale = force_scale / v_max ** np.arange(STRIBECK_ORDER)
-    error = (fit.beta - beta) / scale
-    return {"relative_error": dict(zip(names, error.tolist())),
+    # the coefficients of a polynomial can be near zero, so the error is the curve's: its largest deviation over
+    # the range relative to the curve's largest value
+    grid = np.linspace(0.0, v_max, 201)
+    true_curve = np.polynomial.polynomial.polyval(grid, beta)
+    curve_error = float(np.max(np.abs(fit(grid) - true_curve)) / np.max(np.abs(true_curve)))
+    return {"relative_error": {"curve (largest deviation over the range)": curve_error},
             "covered": dict(zip(names, (np.abs(fit.beta - beta) <= 2 * fit.std).tolist())),
             "converged": fit.verdict.converged, "validated": fit.verdict.validated,
             "warnings": list(fit.verdict.warnings)}
@@ -126,10 +131,35 @@ def stribeck_exponential_trial(rng: np.random.Generator) -> dict:
             "warnings": list(fit.verdict.warnings)}
 
 
+def _torsional(case: str):
+    """A torsional PEM trial (:mod:`studies.torsional_robustness`) in this study's form."""
+    def trial(rng: np.random.Generator) -> dict:
+        from studies.torsional_robustness import torsional_robustness_trial
+        from workbench.plants.torsional import TwoMassParameters
+
+        out = torsional_robustness_trial(rng, case)
+        if out["well_specified"]:
+            names = TwoMassParameters.names
+            if out["estimate"] is None:  # not converged: no estimate, counted as a miss
+                out["relative_error"] = dict.fromkeys(names, math.inf)
+                out["covered"] = dict.fromkeys(names, False)
+            else:
+                out["relative_error"] = {k: out["estimate"][k] / out["truth"][k] - 1 for k in names}
+                out["covered"] = out["within_2_std"]
+        return out
+    return trial
+
+
 def _cases() -> list[Case]:
     from studies.mr_robustness import bouc_wen_trial, mr_robustness_trial
 
     cases = [
+        Case("Torsional PEM (two masses)", "two-mass chain, held input", True, _torsional("well-specified"), 50, 2),
+        Case("Torsional PEM (two masses, --intersample foh)", "two-mass chain, interpolated input", True,
+             _torsional("foh-record-foh-fit"), 20, 1),
+        Case("Torsional PEM (two masses)", "two-mass chain, interpolated input", False,
+             _torsional("foh-record-zoh-fit"), 20, 1),
+        Case("Torsional PEM (two masses)", "three-disk chain", False, _torsional("three-mass"), 20, 1),
         Case("Stribeck polynomial (LS, order 4)", "polynomial curve + white noise", True,
              stribeck_polynomial_trial, 100, 20),
         Case("Stribeck polynomial (LS, order 4)", "exponential curve (eq. 5.5), sharp drop", False,
@@ -156,6 +186,15 @@ def _summary(case: Case, trials: list[dict]) -> dict:
     else:
         summary["success"] = summary["not_validated"]
     return summary
+
+
+def _rate_check(name: str, entry: dict, low: float, high: float, quick: bool) -> dict:
+    """A check that a rate lies in ``[low, high]``; with ``--quick`` (too few draws to decide) that its 95 %
+    interval reaches the band."""
+    if quick:
+        return check(name, entry["rate"], f"95 % interval [{entry['low']:.2f}, {entry['high']:.2f}] meets "
+                     f"[{low:g}, {high:g}] (quick: too few draws to decide)", entry["high"] >= low and entry["low"] <= high)
+    return check(name, entry["rate"], f"in [{low:g}, {high:g}]", low <= entry["rate"] <= high)
 
 
 def _percent(entry: dict) -> str:
@@ -203,15 +242,14 @@ def run(context) -> dict:
     for s in summaries:
         label = f"{s['identifier']} on {s['record']}"
         if s["well_specified"]:
-            checks.append(check(f"{label}: every parameter within 5 % (share of draws)", s["within_5_percent"]["rate"],
-                                ">= 0.9", s["within_5_percent"]["rate"] >= 0.9))
-            checks.append(check(f"{label}: +-2 sigma coverage", s["coverage_2sigma"]["rate"], "0.90-0.98",
-                                0.90 <= s["coverage_2sigma"]["rate"] <= 0.98))
-            checks.append(check(f"{label}: false-alarm rate of 'validated'", s["not_validated"]["rate"], "<= 0.1",
-                                s["not_validated"]["rate"] <= 0.1))
+            checks.append(_rate_check(f"{label}: every parameter within 5 % (share of draws)", s["within_5_percent"],
+                                      0.9, 1.0, context.quick))
+            checks.append(_rate_check(f"{label}: +-2 sigma coverage", s["coverage_2sigma"], 0.90, 0.98, context.quick))
+            checks.append(_rate_check(f"{label}: false-alarm rate of 'validated'", s["not_validated"], 0.0, 0.1,
+                                      context.quick))
         else:
-            checks.append(check(f"{label}: detected as not validated", s["not_validated"]["rate"], ">= 0.9",
-                                s["not_validated"]["rate"] >= 0.9))
+            checks.append(_rate_check(f"{label}: detected as not validated", s["not_validated"], 0.9, 1.0,
+                                      context.quick))
     findings = [f"{s['identifier']} on {s['record']}: success {_percent(s['success'])} of {s['draws']} draws"
                 + (f"; worst parameter error median {100 * s['median_error']:.2g} %, max {100 * s['worst_error']:.2g} %; "
                    f"+-2 sigma coverage {_percent(s['coverage_2sigma'])}; false alarms {_percent(s['not_validated'])}"
@@ -236,7 +274,7 @@ def _figure(context, summaries: list[dict]) -> None:
     for offset, key, colour, name in ((-0.2, "success", "tab:green", "success (within 5 % / detected)"),
                                       (0.2, "not_validated", "tab:red", "not validated")):
         values = np.array([s[key]["rate"] for s in summaries])
-        errors = np.array([[s[key]["rate"] - s[key]["low"], s[key]["high"] - s[key]["rate"]] for s in summaries]).T
+        errors = np.clip([[s[key]["rate"] - s[key]["low"], s[key]["high"] - s[key]["rate"]] for s in summaries], 0, 1).T
         ax.barh(y + offset, values, height=0.38, xerr=errors, color=colour, alpha=0.8, label=name, capsize=3)
     ax.set_yticks(y, labels, fontsize=7)
     ax.set_xlim(0, 1)

@@ -5,7 +5,7 @@ equations with scipy and integrated exactly for the record's inter-sample input,
 far from the thesis' ECP 205 (inertias 1e-4..1 kg m^2, resonances 10..300 rad/s). A well-specified
 record must be validated with the truth inside its reported std; a record of another inter-sample
 input, or of a three-disk chain, must not be validated and must say what to try. The coverage of
-+-2 std over 50 draws per case is measured by ``identification.two_mass.torsional_robustness_summary``
++-2 std over 50 draws per case is measured by ``studies.torsional_robustness.torsional_robustness_summary``
 (docs/torsional-identification.md); here a few draws.
 """
 
@@ -20,7 +20,8 @@ import scipy.signal as ss
 
 from identification.pem import PEMSettings, _residual_function, discrete_matrices, pem
 from identification.covariance import newey_west_covariance as hac_covariance
-from identification.two_mass import identify_two_mass, torsional_robustness_trial
+from identification.two_mass import identify_two_mass
+from studies.torsional_robustness import torsional_robustness_trial
 from workbench.cli import main
 from workbench.errors import InputError
 from workbench.experiment import ExperimentData
