@@ -55,7 +55,7 @@ def gains(rho) -> np.ndarray:
 def step3_M(rho) -> np.ndarray:
     """``M`` implied by the controller gradients printed in Step 3 of thesis 3.4.2.
 
-    Their ``C2`` and ``K1`` columns drop terms (THESIS-NOTES item 3): ``dKx3/dC2`` keeps ``-2 J2 K1``
+    Their ``C2`` and ``K1`` columns drop terms (errata item 3): ``dKx3/dC2`` keeps ``-2 J2 K1``
     (drops ``+3 K1^2 C2^2``), ``dKuM/dC2`` keeps ``6 J2 C2 K1^2`` (drops ``-4 K1^3 C2^3``),
     ``dKx3/dK1`` keeps ``-2 J2 C2`` (drops ``+2 K1 C2^3``) and ``dKuM/dK1`` keeps ``-J2^2`` (drops
     ``-3 K1^2 C2^4 + 6 K1 C2^2 J2``).

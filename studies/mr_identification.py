@@ -3,7 +3,7 @@ Figs 4.20-4.24), on data simulated from the damper model because the thesis' rig
 
 One record: a random run (band-limited random velocity, random voltage levels; Fig 4.20) followed by
 sinusoidal displacements of 1.5 cm at constant 0, 1 and 1.25 V (Fig 4.22), driven through the thesis'
-simulation damper (section 4.5, ``a_0 = 190`` 1/m, THESIS-NOTES item 11), with white noise on the measured
+simulation damper (section 4.5, ``a_0 = 190`` 1/m, errata item 11), with white noise on the measured
 force. On it:
 
 * batch least squares (variable projection over ``a_0``) of the six parameters with standard deviations,

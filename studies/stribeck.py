@@ -4,7 +4,7 @@ The thesis fits ``s*(v, n) = sum beta_i |v|^(i-1)`` (eq. 5.15) by off-line least
 exponential Stribeck curve of eq. 5.73 "for all the velocity corresponding to the desired
 operational range", for orders 1 to 10, and keeps ``n = 4`` with ``beta = (0.92, -516, 1.37e5,
 -1.24e7)`` (Table 5.2, column "LS/True"). It gives neither the range nor the sampling. Here the
-curve (with ``V_S = 9.8e-4`` m/s, THESIS-NOTES item 1) is sampled on a uniform grid of ``[0, v_max]``
+curve (with ``V_S = 9.8e-4`` m/s, errata item 1) is sampled on a uniform grid of ``[0, v_max]``
 and ``v_max`` is the value whose order-4 fit comes closest to the thesis' four coefficients; the
 study then regenerates Fig 5.10 (curve with fits; error against order), the bound ``Delta_S`` of
 eq. 5.16, shape-constrained fits (``s* >= 0``, non-increasing) beside the unconstrained ones, and
@@ -35,7 +35,7 @@ THESIS_LS_TRUE = {"beta_1": 0.92, "beta_2": -516.0, "beta_3": 1.37e5, "beta_4": 
 """Table 5.2, column "LS/True": order-4 least-squares coefficients (SI units)."""
 THESIS_ORDER = 4
 PRINTED_V_S = {"eq. 5.73's 98e-5 misread by a decade": 9.8e-5, "Table 5.1's 0.98e-5": 9.8e-6}
-"""Alternative values of ``V_S`` (THESIS-NOTES item 1). Eq. 5.73's ``98 x 10^-5`` m/s is itself the
+"""Alternative values of ``V_S`` (errata item 1). Eq. 5.73's ``98 x 10^-5`` m/s is itself the
 ``9.8e-4`` m/s used; Table 5.1's ``0.98e-5`` and the one-decade misreading ``9.8e-5`` are tested."""
 NM_PER_M = 1e9
 
@@ -55,7 +55,7 @@ class StribeckStudySettings:
     v_max_bounds : tuple of float
         Interval searched for ``v_max`` (m/s).
     notes_v_max : float
-        THESIS-NOTES' "roughly 5.3e-3 m/s", reported beside the chosen value (m/s).
+        errata item 1's "roughly 5.3e-3 m/s", reported beside the chosen value (m/s).
     bound_points : int
         Grid points on which ``Delta_S`` (eq. 5.16) is evaluated against the true curve.
     constraint_points : int
@@ -274,7 +274,7 @@ def run(context: StudyContext) -> dict:
         f"({settings.points} points) on [0, v_max], the order-4 least-squares coefficients come closest to Table 5.2 "
         f"at v_max = {v_max:.4g} m/s: beta = ({fit4.beta[0]:.4g}, {fit4.beta[1]:.4g}, {fit4.beta[2]:.4g}, "
         f"{fit4.beta[3]:.4g}) against (0.92, -516, 1.37e5, -1.24e7), at most {100 * np.abs(rel4).max():.2f} % apart. "
-        f"THESIS-NOTES' 5.3e-3 m/s gives at most {100 * np.abs(rel_notes).max():.1f} %. The coefficients also depend on "
+        f"errata item 1's 5.3e-3 m/s gives at most {100 * np.abs(rel_notes).max():.1f} %. The coefficients also depend on "
         f"the sampling: with 100 points beta_3 = {sampling[100][2]:.4g}, with 10000 points {sampling[10000][2]:.4g}.")
     findings.append(
         f"V_S erratum: eq. 5.73's 98 x 10^-5 m/s is 9.8e-4 m/s, and with it the thesis' coefficients are reproduced; "

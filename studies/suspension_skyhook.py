@@ -2,7 +2,7 @@
 
 The quarter car of 4.2 (``Ms = 504.5`` kg ...) with the LuGre-type MR damper of 4.3 is driven by the 50 s
 road of Fig 4.4 (:func:`workbench.road.thesis_road`: band-limited white road velocity, 0.05 m/s RMS, the
-choice of the ``suspension`` rollout; THESIS-NOTES item 12) under the five schemes of 4.7:
+choice of the ``suspension`` rollout; errata item 12) under the five schemes of 4.7:
 
 ``low_damping`` / ``high_damping``
     0 V / 2.5 V fixed (:class:`~workbench.controllers.mr_inverse.PassiveVoltage`).

@@ -143,7 +143,7 @@ def test_adaptive_laws_match_their_equations(mode, rng):
 
 
 def test_mass_law_uses_e_v_in_velocity_control():
-    # THESIS-NOTES item 9: m-hat' = gamma_m x_d'' e_v (eq. 5.31 printed e_2)
+    # errata item 9: m-hat' = gamma_m x_d'' e_v (eq. 5.31 printed e_2)
     N, n = 1, 1
     s = AdaptiveSettings(gamma_m=2.0, sigma_m=0.0, robust=False, gamma_slip=0.0, gamma_stick=0.0)
     fun = adaptive_step("velocity", N, n, H)

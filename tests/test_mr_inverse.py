@@ -253,7 +253,7 @@ def test_validation_errors_name_the_field(build, field):
 
 
 def test_robustifying_term_has_the_sign_the_lyapunov_bound_needs():
-    """THESIS-NOTES item 8: with 4.94's sign, mu eps = -Delta eta tanh(k eps) eps <= 0 at the solved eps."""
+    """errata item 8: with 4.94's sign, mu eps = -Delta eta tanh(k eps) eps <= 0 at the solved eps."""
     rng = np.random.default_rng(8)
     for _ in range(200):
         e0, c, k = rng.normal(0, 1), rng.uniform(0, 2), 10 ** rng.uniform(-1, 4)

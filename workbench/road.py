@@ -3,7 +3,7 @@
 The thesis says only "a random signal sequence with a frequency range of 0-3.5 Hz", the bandwidth
 "increases every ten seconds from 1 Hz, 1.5 Hz, 2.5 Hz to 3.5 Hz", after "an initial period of ten
 seconds [with] a bandwidth of 3.5 Hz to allow for parameter convergences"; neither the type of signal
-nor its amplitude is given (THESIS-NOTES item 12). The choice made here (recorded by every study):
+nor its amplitude is given (errata item 12). The choice made here (recorded by every study):
 
 * **type**: band-limited white *road velocity* ``zr'`` (``kind='velocity'``): a white Gaussian sequence
   through an ideal low-pass (FFT brick wall, DC removed) of the window's bandwidth ``B``, with the same

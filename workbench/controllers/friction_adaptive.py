@@ -32,7 +32,7 @@ Control laws
 Velocity (eq. 5.21-5.33): ``e_v = x_d' - x'``, ``u = m-hat x_d'' + kappa_v e_v + F-hat_f + lambda``,
 ``lambda = Delta-hat eta_Delta tanh((a + b t) e_v)``, and
 
-* ``m-hat' = gamma_m x_d'' e_v - sigma_m gamma_m m-hat`` (eq. 5.31 with ``e_v``: THESIS-NOTES item 9,
+* ``m-hat' = gamma_m x_d'' e_v - sigma_m gamma_m m-hat`` (eq. 5.31 with ``e_v``: errata item 9,
   the printed ``e_2`` belongs to the position law),
 * ``theta-hat' = Gamma_theta omega-hat e_v - sigma_theta Gamma_theta theta-hat`` (eq. 5.32),
 * ``Delta-hat' = gamma_Delta |e_v| - sigma_Delta gamma_Delta Delta-hat`` (eq. 5.33).
@@ -49,7 +49,7 @@ the adaptive law's.
 
 Choices the thesis does not give
 --------------------------------
-``"kappa_Delta = 2000"`` (eq. 5.75, 5.77) is not a symbol of the laws (THESIS-NOTES item 10). It is
+``"kappa_Delta = 2000"`` (eq. 5.75, 5.77) is not a symbol of the laws (errata item 10). It is
 taken to be ``eta_Delta``: the text after eq. 5.66 states the condition ``eta_Delta > 1`` of eq.
 5.64-5.66 as "``kappa_Delta > 1``", so the thesis' ``kappa_Delta`` is the robustifying gain
 ``eta_Delta``. The other adaptation gains (``gamma_m, Gamma_theta, gamma_Delta``, the three
@@ -523,7 +523,7 @@ def adaptive_step(mode: str, n_blocks: int, order: int, h: float):
     e_1_dot = v_d - v
     if mode == "velocity":
         e = e_1_dot  # e_v, eq. 5.21
-        mass_signal = a_d  # eq. 5.31 (with e_v, THESIS-NOTES item 9)
+        mass_signal = a_d  # eq. 5.31 (with e_v, errata item 9)
         u_nominal = m_hat * a_d + kappa * e  # eq. 5.22
     else:
         e = e_1_dot + kappa * e_1  # e_2, eq. 5.47

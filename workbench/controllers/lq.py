@@ -7,7 +7,7 @@ Conventional LQ (2.18-2.21)
     minimise ``int x_p^T Q x_p + r F_A^2``, ``Q = q I``: ``k = P b / r`` with
     ``Q + P A + A^T P - r k k^T = 0``.
 
-Robust LQ with dissipativity (4.12-4.20), the formulation used here (THESIS-NOTES item 6)
+Robust LQ with dissipativity (4.12-4.20), the formulation used here (errata item 6)
     The thesis' Riccati equation 4.20, ``Q + P A + A^T P - P b (1 - gamma^-2) b^T P = 0``, contains neither
     ``r`` nor ``s`` although the gain 4.19, ``k = (P b + s) / r``, uses both. The consistent problem behind
     4.15-4.19 is the state-feedback H-infinity (game) problem for ``x_p' = A x_p + b F_A + b delta_MR``

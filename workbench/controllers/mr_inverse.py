@@ -23,13 +23,13 @@ Forward modelling (4.21-4.30, 4.73-4.80): :class:`ForwardModelInverse`
 
 Inverse modelling (4.31-4.44, 4.87-4.99): :class:`InverseModelInverse`
     ``v = theta_C^T phi_C + delta_C`` with ``phi_C`` the ``(m+1)(n+1)`` terms
-    ``|xdot|^i |z|^j F_MR sgn(xdot)`` at index ``i + (m+1) j + 1`` (THESIS-NOTES item 7; ``m = 4, n = 1``:
+    ``|xdot|^i |z|^j F_MR sgn(xdot)`` at index ``i + (m+1) j + 1`` (errata item 7; ``m = 4, n = 1``:
     10 terms), ``z`` by 4.88 with the nominal ``a_0``. Identification error ``eps_C = vh - v`` with
     ``vh = theta_C^T phi_C + mu`` (4.92-4.93) and the robustifying term
 
         mu = - Delta_C eta_C tanh((a + b t) eps_C)        (the sign of 4.94, not of 4.39)
 
-    *Sign (THESIS-NOTES item 8).* With ``v = theta_C^T phi_C + delta_C``,
+    *Sign (errata item 8).* With ``v = theta_C^T phi_C + delta_C``,
     ``eps = theta~^T phi + mu - delta_C``, so the adaptive laws 4.40-4.41 give
     ``V' = ... - theta~^T phi eps + Delta~ |eps| = ... - eps^2 + mu eps - delta_C eps + Delta~ |eps|``
     and ``-delta_C eps + Delta~ |eps| <= Delta_h |eps|``. The bound 4.48/4.101,
@@ -469,7 +469,7 @@ class InverseModelSettings:
         return (self.m + 1) * (self.n + 1)
 
     def exponents(self) -> list[tuple[int, int]]:
-        """``(i, j)`` of ``h_{i + (m+1) j + 1}``, in parameter order (THESIS-NOTES item 7)."""
+        """``(i, j)`` of ``h_{i + (m+1) j + 1}``, in parameter order (errata item 7)."""
         return [(i, j) for j in range(self.n + 1) for i in range(self.m + 1)]
 
     def scales(self) -> np.ndarray:

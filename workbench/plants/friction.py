@@ -115,7 +115,7 @@ class GMSParameters:
     """Parameters of the GMS friction model with ``N`` elementary blocks (eq. 5.2-5.5).
 
     The defaults are the thesis' true set (eq. 5.73-5.74, Table 5.1 "True", ``V_S`` per
-    THESIS-NOTES item 1).
+    errata item 1).
 
     Attributes
     ----------

@@ -16,7 +16,7 @@ LuGre-type damper (eq. 4.5-4.6)
     ``z' = xdot - a_0 |xdot| z``. Substituting gives the regressor form (4.7)
     ``F = theta_f^T phi_f + theta_g^T phi_g v`` with ``theta_f = [sigma_a, sigma_1 a_0, sigma_1 + sigma_2]``,
     ``phi_f = [z, -|xdot| z, xdot]`` (4.8-4.9), ``theta_g = [sigma_0, sigma_b]``, ``phi_g = [z, xdot]``
-    (4.10-4.11). The unit of ``a_0`` is 1/m (``a_0 |xdot| z`` is a velocity; THESIS-NOTES item 11);
+    (4.10-4.11). The unit of ``a_0`` is 1/m (``a_0 |xdot| z`` is a velocity; errata item 11);
     the simulation value 190 is used.
 
     *Step.* For a velocity held over the sample, 4.6 is linear in ``z`` with constant coefficients, so it
@@ -197,7 +197,7 @@ class LuGreDamperParameters:
 
 
 THESIS_DAMPER = LuGreDamperParameters()
-"""The thesis' simulation damper (section 4.5), ``a_0 = 190`` 1/m (THESIS-NOTES item 11)."""
+"""The thesis' simulation damper (section 4.5), ``a_0 = 190`` 1/m (errata item 11)."""
 
 TABLE_4_3 = {"sigma_0": 3.95e4, "sigma_1": 0.131, "sigma_2": 92.5, "sigma_a": 1.51e4, "sigma_b": 24.9,
              "a_0": 2.85e3}

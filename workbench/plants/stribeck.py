@@ -5,7 +5,7 @@
 expression serves numpy arrays and CasADi symbols, so models built on it keep exact derivatives.
 
 Thesis parameters (eq. 5.73). ``V_S``: eq. 5.73 prints ``98e-5`` m/s (= 9.8e-4 m/s) and Table 5.1
-``0.98e-5`` m/s (THESIS-NOTES item 1); on uniform ranges ``[0, v_max]`` the Table 5.2 least-squares
+``0.98e-5`` m/s (errata item 1); on uniform ranges ``[0, v_max]`` the Table 5.2 least-squares
 coefficients come out only with ``V_S = 9.8e-4`` m/s (study ``stribeck``), so eq. 5.73 is right and
 Table 5.1 misprinted.
 """
@@ -63,7 +63,7 @@ class StribeckParameters:
 
 
 THESIS_STRIBECK = StribeckParameters()
-"""Eq. 5.73 with ``V_S = 9.8e-4`` m/s (THESIS-NOTES item 1)."""
+"""Eq. 5.73 with ``V_S = 9.8e-4`` m/s (errata item 1)."""
 
 
 def _abs(v):
