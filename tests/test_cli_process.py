@@ -130,3 +130,20 @@ def test_signal_during_reproduce_keeps_the_previous_result_and_no_partial_folder
     assert err.strip().splitlines()[-1].startswith("workbench: ") and "Traceback" not in err, err
     assert sorted(p.name for p in out.iterdir()) == ["stribeck"]
     assert (out / "stribeck" / "result.json").read_bytes() == before
+
+
+@pytest.mark.parametrize("curve, code", [("polynomial", 0), ("exponential", 1)])
+def test_identify_exit_code_follows_the_verdict(tmp_path, curve, code):
+    """0 for a record the model describes (validated), 1 for one it does not (an estimate, not validated)."""
+    rng = np.random.default_rng(11)
+    v = rng.uniform(-2e-3, 2e-3, 300)
+    speed = np.abs(v) / 2e-3
+    clean = (1.0 + 0.8 * (1 - speed) ** 3 + 0.3 * speed if curve == "polynomial"
+             else 0.5 + 1.0 * np.exp(-(np.abs(v) / 1e-4) ** 1.5))
+    np.savetxt(tmp_path / "s.csv", np.column_stack([v, clean + 0.01 * rng.standard_normal(v.size)]),
+               delimiter=",", header="v,f", comments="")
+    result = run("identify", "stribeck", "--data", tmp_path / "s.csv", "--json", tmp_path / "fit.json")
+    assert result.returncode == code, result.stdout + result.stderr
+    payload = json.loads((tmp_path / "fit.json").read_text())
+    assert payload["validated"] is (code == 0) and payload["success"] is (code == 0) and payload["converged"]
+    assert bool(payload["warnings"]) is (code == 1)
