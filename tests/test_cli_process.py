@@ -42,6 +42,14 @@ def files(tmp_path_factory):
     }
     for name, (header, table) in records.items():
         np.savetxt(folder / name, table, delimiter=",", header=header, comments="")
+    t = 1.7e9 + np.arange(200) * 0.01
+    np.savetxt(folder / "epoch_gap.csv", np.column_stack([np.concatenate([t[:100], t[100:] + 0.1]), t, t]),
+               delimiter=",", header="t,u,y", comments="", fmt="%.17g")
+    jitter = t + 0.001 * np.random.default_rng(0).uniform(-1, 1, t.size)
+    np.savetxt(folder / "epoch_jitter.csv", np.column_stack([jitter, t, t]), delimiter=",", header="t,u,v",
+               comments="", fmt="%.17g")
+    (folder / "comma.csv").write_text("t,x,v,F\n0,0,1,0\n0.01,0,02,1,0\n")
+    (folder / "late_road.csv").write_text("t,zr_dot\n" + "".join(f"{1 + k * 1e-3!r},0.0\n" for k in range(60000)))
     (folder / "plant.json").write_text(json.dumps({"J1": 2e-3, "C1": 1e-3, "J2": 2e-3, "C2": 1e-3, "K1": 1.0}))
     (folder / "a_file").write_text("not a folder\n")
     return folder
@@ -61,6 +69,10 @@ BAD_INPUT = [
     (["identify", "torsional", "--data", "{f}/torsional.csv", "--initial", "J1=1e-3,J1=2e-3"], "J1"),
     (["identify", "torsional", "--data", "{f}/torsional.csv", "--order", "3"], "--order belongs to 'identify stribeck'"),
     (["identify", "torsional", "--data", "{f}/missing.csv"], "no such file"),
+    (["identify", "torsional", "--data", "{f}/epoch_gap.csv"], "gap"),
+    (["identify", "gms", "--data", "{f}/epoch_jitter.csv"], "not uniformly sampled"),
+    (["identify", "mr-damper", "--data", "{f}/comma.csv"], "decimal comma"),
+    (["simulate", "suspension", "--controller", "passive-low", "--road", "{f}/late_road.csv"], "must start at 0"),
     (["identify", "stribeck", "--data", "{f}/stribeck.csv", "--json", "{f}/stribeck.csv"], "is the input file"),
     (["identify", "stribeck", "--data", "{f}/stribeck.csv", "--order", "0"], "--order"),
     (["identify", "gms", "--data", "{f}/gms.csv", "--json", "{f}/gms.csv"], "is the input file"),
@@ -91,6 +103,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(files, argv, fragmen
     assert result.returncode == EXIT_BAD_INPUT, result.stderr
     assert fragment in result.stderr, result.stderr
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr, result.stderr
+    assert "np.float" not in result.stderr and "array(" not in result.stderr, result.stderr  # no internal reprs
     assert sorted(p.name for p in files.iterdir()) == listing  # nothing written, nothing removed
     assert {p.name: p.read_bytes() for p in files.iterdir() if p.is_file()} == before
 

@@ -489,7 +489,7 @@ def _check_increasing(t, dt, label, column, line):
     bad = np.flatnonzero(~(dt > 0))
     if bad.size:
         k = int(bad[0])
-        raise InputError(f"{label}: column {column} is not increasing {_between(k, line)} ({t[k]!r} then {t[k + 1]!r})")
+        raise InputError(f"{label}: column {column} is not increasing {_between(k, line)} ({float(t[k])!r} then {float(t[k + 1])!r})")
 
 
 def _check_steps(t, dt, step, label, column, line):
@@ -505,10 +505,10 @@ def _check_steps(t, dt, step, label, column, line):
     others = f"; {off.size} of {dt.size} intervals are off" if off.size > 1 else ""
     if dt[k] > GAP_STEPS * step:
         raise InputError(f"{label}: column {column} is not uniformly sampled: a gap of {dt[k]:.6g} s "
-                         f"({dt[k] / step:.4g} steps of {step:.6g} s) {_between(k, line)} ({t[k]!r} then {t[k + 1]!r})"
+                         f"({dt[k] / step:.4g} steps of {step:.6g} s) {_between(k, line)} ({float(t[k])!r} then {float(t[k + 1])!r})"
                          f"{others}; fill or split the record")
     raise InputError(f"{label}: column {column} is not uniformly sampled: interval {dt[k]:.6g} s {_between(k, line)} "
-                     f"({t[k]!r} then {t[k + 1]!r}) is off the step {step:.6g} s by {abs(dt[k] - step) / step:.2g} of "
+                     f"({float(t[k])!r} then {float(t[k + 1])!r}) is off the step {step:.6g} s by {abs(dt[k] - step) / step:.2g} of "
                      f"it (allowed {UNIFORM_TOLERANCE:g}){others}; resample the record first")
 
 

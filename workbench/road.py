@@ -295,7 +295,7 @@ def load_road(path, windows: tuple = THESIS_WINDOWS) -> Road:
         raise InputError(f"{prefix} needs at least 2 samples, has {t.size}")
     h = sampling_interval(t, label=prefix, column="t", line=table.line)
     if abs(t[0]) > UNIFORM_TOLERANCE * h:
-        raise InputError(f"{prefix} line {table.line(0)}: column t must start at 0 s, starts at {t[0]!r} s "
+        raise InputError(f"{prefix} line {table.line(0)}: column t must start at 0 s, starts at {float(t[0])!r} s "
                          f"(subtract the start time)")
     if "zr" in table:
         zr = table["zr"]

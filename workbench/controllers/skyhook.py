@@ -262,7 +262,7 @@ class AdaptiveSkyhookSettings:
         if not low < high:
             raise InputError(f"{name}.theta_2_min must be below theta_2_max, got {low!r} >= {high!r}")
         if not low <= 1.0 / initial[0] <= high:
-            raise InputError(f"{name}.initial Ms = {initial[0]!r} kg is outside the projection interval "
+            raise InputError(f"{name}.initial Ms = {float(initial[0])!r} kg is outside the projection interval "
                              f"[1/theta_2_max, 1/theta_2_min] = [{1 / high:.6g}, {1 / low:.6g}] kg")
         object.__setattr__(self, "theta_2_min", low)
         object.__setattr__(self, "theta_2_max", high)
