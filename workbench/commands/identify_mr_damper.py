@@ -32,37 +32,24 @@ def configure(parser) -> None:
     parser.add_argument("--json", type=Path, help="write the estimates and the verdict as JSON here")
 
 
-def _header_has(path, name: str) -> bool:
-    """Whether the CSV's header row (the first line that is neither blank nor a ``#`` comment) names ``name``."""
-    try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            for line in handle:
-                if line.strip() and not line.lstrip().startswith("#"):
-                    return name in (cell.strip() for cell in line.split(","))
-    except (OSError, UnicodeDecodeError):
-        return False  # read_columns names the problem
-    return False
-
-
 def run(args) -> int:
     """Identify, print the estimates and the verdict, write ``--json``; bad input raises :class:`InputError`."""
     from identification.mr_damper import batch_least_squares, damper_data
     from workbench.errors import InputError
-    from workbench.io import read_columns
+    from workbench.io import read_table, sampling_interval
     from workbench.outputs import check_output, write_json_atomically
 
     if args.json is not None:
         check_output(args.json, "--json", [args.data])
-    has_column = _header_has(args.data, VELOCITY_COLUMN)
+    table = read_table(args.data, COLUMNS, optional=(VELOCITY_COLUMN,))
+    has_column = VELOCITY_COLUMN in table
     velocity = args.velocity or ("column" if has_column else "central")
     if velocity == "column" and not has_column:
-        read_columns(args.data, COLUMNS)  # a missing or unreadable file is named first
         raise InputError(f"--velocity column: {args.data.name} has no {VELOCITY_COLUMN} column")
-    if velocity == "column":
-        t, x, v, F, xdot = read_columns(args.data, COLUMNS + (VELOCITY_COLUMN,))
-    else:
-        (t, x, v, F), xdot = read_columns(args.data, COLUMNS), None
-    data = damper_data(t, x, v, F, velocity=velocity, xdot=xdot)
+    t, x, v, F = (table[name] for name in COLUMNS)
+    if t.size >= 2:
+        sampling_interval(t, line=table.line)  # messages name the file's lines
+    data = damper_data(t, x, v, F, velocity=velocity, xdot=table[VELOCITY_COLUMN] if velocity == "column" else None)
     fit = batch_least_squares(data)
     source = {"column": "the xdot column", "central": "central differences of x",
               "forward": "forward differences of x (held over the sample)"}[velocity]
