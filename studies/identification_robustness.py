@@ -268,20 +268,35 @@ def run(context) -> dict:
 
 
 def _figure(context, summaries: list[dict]) -> None:
+    """Left: well-specified records (within 5 %, +-2 sigma coverage with its 95 % target, false alarms);
+    right: mis-specified records (detected as not validated); bars with 95 % Wilson intervals."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 0.6 * len(summaries) + 1.5))
-    labels = [f"{s['identifier']}\n{s['record']}" for s in summaries]
-    y = np.arange(len(summaries))
-    for offset, key, colour, name in ((-0.2, "success", "tab:green", "success (within 5 % / detected)"),
-                                      (0.2, "not_validated", "tab:red", "not validated")):
-        values = np.array([s[key]["rate"] for s in summaries])
-        errors = np.clip([[s[key]["rate"] - s[key]["low"], s[key]["high"] - s[key]["rate"]] for s in summaries], 0, 1).T
-        ax.barh(y + offset, values, height=0.38, xerr=errors, color=colour, alpha=0.8, label=name, capsize=3)
-    ax.set_yticks(y, labels, fontsize=7)
-    ax.set_xlim(0, 1)
-    ax.invert_yaxis()
-    ax.set_xlabel("share of draws (95 % Wilson interval)")
-    ax.legend(loc="lower right", fontsize=7)
-    ax.set_title("Identifiers on records of independent simulators")
+    good = [s for s in summaries if s["well_specified"]]
+    bad = [s for s in summaries if not s["well_specified"]]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 0.75 * max(len(good), len(bad)) + 1.8),
+                             gridspec_kw={"width_ratios": [1.4, 1]})
+
+    def bars(ax, rows, metrics):
+        y = np.arange(len(rows))
+        height = 0.8 / len(metrics)
+        for i, (key, colour, name) in enumerate(metrics):
+            values = np.array([r[key]["rate"] for r in rows])
+            errors = np.clip([[r[key]["rate"] - r[key]["low"], r[key]["high"] - r[key]["rate"]] for r in rows], 0, 1).T
+            ax.barh(y + (i - (len(metrics) - 1) / 2) * height, values, height=height * 0.95, xerr=errors,
+                    color=colour, alpha=0.85, label=name, capsize=2)
+        ax.set_yticks(y, [f"{r['identifier']}\n{r['record']}" for r in rows], fontsize=7)
+        ax.set_xlim(0, 1)
+        ax.invert_yaxis()
+        ax.set_xlabel("share (95 % Wilson interval)")
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=len(metrics), fontsize=7, frameon=False)
+
+    bars(axes[0], good, [("within_5_percent", "tab:green", "every parameter within 5 %"),
+                         ("coverage_2sigma", "tab:blue", "+-2 sigma covers the truth"),
+                         ("not_validated", "tab:red", "not validated (false alarm)")])
+    axes[0].axvline(0.95, color="tab:blue", ls="--", lw=0.8)
+    axes[0].set_title("Well-specified records (dashed: 95 % nominal coverage)", fontsize=9)
+    bars(axes[1], bad, [("not_validated", "tab:red", "detected: not validated")])
+    axes[1].set_title("Mis-specified records", fontsize=9)
+    fig.suptitle("Identifiers on records of independent simulators", fontsize=10)
     context.save_figure(fig, "robustness_rates")
