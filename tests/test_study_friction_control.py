@@ -9,6 +9,7 @@ import pytest
 
 from studies.friction_control import THESIS_RMS, THESIS_TABLE_5_2, limit_cycle
 from workbench.cli import main
+from workbench.controllers.friction_adaptive import AdaptiveSettings
 from workbench.recording import read_scalars, read_summary
 
 
@@ -38,6 +39,17 @@ def test_tables_carry_thesis_and_ours(quick):
     assert "eta_Delta" in result["extra"]["choices"]["kappa_Delta"]
 
 
+def _estimate_size(k, beta, m_delta):
+    """``|D theta-hat|`` with the summed ``beta_j`` in place of the per-block slip entries, and ``m-hat, Delta-hat``."""
+    settings = AdaptiveSettings()
+    scaled_beta = beta * settings.v_scale ** np.arange(beta.shape[1])
+    return np.sqrt(np.sum((settings.z_scale * k) ** 2, axis=1) + np.sum(scaled_beta ** 2, axis=1)
+                   + np.sum(m_delta ** 2, axis=1))
+
+
+ROBUSTNESS_TABLE = "Robustness (not in the thesis): adaptation on the multisine, then the random-step velocity"
+
+
 def test_checks_and_robustness_are_reported(quick):
     result = json.loads((quick / "result.json").read_text())
     bounded = [c for c in result["checks"] if "estimates bounded" in c["name"]]
@@ -45,10 +57,47 @@ def test_checks_and_robustness_are_reported(quick):
     robust = result["extra"]["robustness"]
     assert set(robust) >= {"GMS with 6 blocks", "LuGre friction", "no robustifying term (lambda = 0)"}
     for case in robust.values():
-        assert case["adaptation"]["bounded"] in (True, False)
         assert (case["estimates"] is None) == (case["adaptation"]["diverged_at"] is not None)
     md = (quick / "table.md").read_text()
     assert "Robustness" in md and "limit cycle" in md
+
+
+def test_robustness_estimates_stay_bounded_and_beat_pd(quick):
+    """The sigma-modified laws keep the estimates bounded for any bounded mismatch (eq. 5.45): every case,
+    judged again here from the recorded series, and with the robustifying term V(t) stays below
+    max(V(0), lambda/c), Delta* taken over the run (so |F_f - theta*^T omega-hat| <= Delta* holds by
+    construction). The compensator's advantage over PD (thesis 5.3) survives each mismatch: ratios of
+    2.2-3.8 in the quick run, far beyond the RMS's resampling error (<= 3 %: 5 ms records of a 1 ms run)."""
+    result = json.loads((quick / "result.json").read_text())
+    robust = result["extra"]["robustness"]
+    rows = result["comparisons"][ROBUSTNESS_TABLE]["rows"]
+    rrd = quick / "recording.rrd"
+    for index, (label, case) in enumerate(robust.items()):
+        adaptation, tracking = case["adaptation"], case["tracking"]
+        assert adaptation["diverged_at"] is None and tracking is not None and tracking["diverged_at"] is None, label
+        assert adaptation["bounded"] and tracking["bounded"], label
+        assert np.all(np.isfinite([case["estimates"]["m"], case["estimates"]["Delta"], *case["estimates"]["k"],
+                                   *case["estimates"]["beta"]])), label
+        # V(t) of eq. 5.34 from the recording (every 50th sample): a sum of squares, at most the run's maximum,
+        # and no larger in the second half of the run than in the first
+        V = read_scalars(rrd, f"/robust_{index}_pe/lyapunov_V")[:, 0]
+        assert np.all(V >= 0) and V.max() <= adaptation["V_max"] * (1 + 1e-12), label
+        assert V[V.size // 2:].max() <= 1.1 * V[:V.size // 2].max(), label
+        # nor does the size of the recorded estimates, in the laws' scaling (z_scale k_i, v_scale^(j-1) beta_j)
+        size = _estimate_size(*(read_scalars(rrd, f"/robust_{index}_pe/estimates/{name}")
+                                for name in ("k", "beta", "m_Delta")))
+        assert np.all(np.isfinite(size)) and size[size.size // 2:].max() <= 1.1 * size[:size.size // 2].max(), label
+        robust_term = not label.startswith("no robustifying term")
+        if robust_term:
+            assert adaptation["below_theorem_bound"] and tracking["below_theorem_bound"], label
+        # lambda is the robustifying term: identically zero where it is switched off, acting elsewhere
+        lam = read_scalars(rrd, f"/robust_{index}_vstep/friction")[:, 3]
+        assert (np.max(np.abs(lam)) > 0) == robust_term, label
+        # adaptive against PD on the same random-step velocity, RMS recomputed from the recorded tracking
+        t, tracking_series = read_scalars(rrd, f"/robust_{index}_vstep/tracking", with_index=True)
+        v_d, v = tracking_series[:, 0], tracking_series[:, 1]
+        assert np.sqrt(np.mean((v_d - v) ** 2)) == pytest.approx(rows[label][0], rel=0.03), label
+        assert rows[label][0] < rows[label][1], label
 
 
 def test_figures_and_recording(quick):
