@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from studies._common import StudyContext
-from studies.suspension_skyhook import (ROWS, THESIS_ACTIVE_ROW, THESIS_TABLE_4_2, SkyhookStudySettings,
-                                        wheel_hop_damping)
+from studies.suspension_skyhook import (ROWS, THESIS_ACTIVE_ROW, THESIS_ISO_LIMITS, THESIS_TABLE_4_2,
+                                        SkyhookStudySettings, wheel_hop_damping)
 from workbench.cli import main
 from workbench.plants.quarter_car import QuarterCarParameters
 from workbench.recording import read_summary
@@ -44,7 +44,6 @@ def test_table_4_2_has_every_cell_beside_the_thesis(skyhook_quick):
             seeds = [r["acc"][window] for r in result["extra"]["per_seed"][row]]
             assert len(seeds) >= 2 and entry["ours"] == pytest.approx(np.mean(seeds), rel=1e-12)
     names = [c["name"] for c in result["checks"]]
-    assert all(isinstance(c["passed"], bool) for c in result["checks"])
     assert sum("active scheme is best" in n for n in names) == 4
     assert any("beats the worse passive" in n for n in names) and any("ISO" in n for n in names)
     assert any("W_k weighting" in f for f in result["findings"])
@@ -54,6 +53,68 @@ def test_table_4_2_has_every_cell_beside_the_thesis(skyhook_quick):
     summary = read_summary(skyhook_quick / "recording.rrd")
     assert summary["/suspension_skyhook/seat_acceleration"] == 50000 // SkyhookStudySettings().record_step
     assert summary["/suspension_skyhook/forces/forward"] == summary["/suspension_skyhook/estimates/Ms"]
+
+
+def _checks_from_the_table(result) -> dict:
+    """Check name -> (measured, passed) of the study's pattern checks, recomputed from the table's cells,
+    the per-seed runs and the thesis' ISO column (Table 4.2)."""
+    settings = result["settings"]
+    ours = {row: {w: result["tables"]["4.2"][row][w]["ours"] for w in TABLE_WINDOWS} for row in ROWS}
+    expected = {}
+    for w in TABLE_WINDOWS:
+        best = min(ROWS, key=lambda row: ours[row][w])
+        expected[f"{w} Hz: the active scheme is best"] = (best, best == "skyhook_active")
+        above = [row for row in ROWS if ours[row][w] > THESIS_ISO_LIMITS[w]]
+        wanted = ["high_damping"] if w in ("0-2.5", "0-3.5") else []
+        expected[f"{w} Hz: schemes above the ISO 2631-1 one-hour limit {THESIS_ISO_LIMITS[w]:g}"] = (
+            ", ".join(above) or "none", above == wanted)
+    ratio = ours["high_damping"]["0-1"] / ours["low_damping"]["0-1"]
+    expected["0-1 Hz: passive high beats passive low (RMS high / low)"] = (ratio, ratio < 1)
+    for w in ("0-2.5", "0-3.5"):
+        ratio = ours["high_damping"][w] / ours["low_damping"][w]
+        expected[f"{w} Hz: passive high far worse than passive low (RMS high / low)"] = (
+            ratio, ratio > settings["far_worse_factor"])
+    for row in ("skyhook_mr_forward", "skyhook_mr_inverse"):
+        worse = [w for w in TABLE_WINDOWS if not ours[row][w] < max(ours["low_damping"][w], ours["high_damping"][w])]
+        expected[f"{row} beats the worse passive setting in every window (windows where not)"] = (
+            ", ".join(worse) or "none", not worse)
+    inside = sum(abs(ours[row][w] / THESIS_TABLE_4_2[row][w] - 1) <= settings["tolerance"]
+                 for row in ROWS for w in TABLE_WINDOWS)
+    expected[f"Table 4.2 cells within +-{settings['tolerance']:.0%} of the thesis (mean over seeds)"] = (
+        inside, inside == len(ROWS) * len(TABLE_WINDOWS))
+    diverged = sum(run["diverged"] for row in ("skyhook_active", "skyhook_mr_forward", "skyhook_mr_inverse")
+                   for run in result["extra"]["per_seed"][row])
+    expected["adaptive table runs finished without divergence"] = (diverged, diverged == 0)
+    return expected
+
+
+def test_checks_agree_with_the_table_and_the_thesis_patterns_hold_on_every_road(skyhook_quick):
+    """Each pattern check says what the table says; the patterns of 4.7 the study reproduces hold on every road
+    seed, not only on the mean: the active law best in every window, both MR schemes below the worse passive
+    setting, passive high beyond ``far_worse_factor`` times passive low in 0-2.5 and 0-3.5 Hz and above the ISO
+    limit there, the active law below it. (Whether passive low stays below the 0-3.5 Hz limit is left to the
+    check: its seeds scatter across the limit.)"""
+    result = json.loads((skyhook_quick / "result.json").read_text())
+    reported = {c["name"]: c for c in result["checks"]}
+    for name, (measured, passed) in _checks_from_the_table(result).items():
+        assert name in reported, name
+        assert reported[name]["passed"] is passed, name
+        if isinstance(measured, float):
+            assert reported[name]["measured"] == pytest.approx(measured, rel=1e-12), name
+        else:
+            assert reported[name]["measured"] == measured, name
+    per_seed = result["extra"]["per_seed"]
+    factor = result["settings"]["far_worse_factor"]
+    for seed in range(len(per_seed["skyhook_active"])):
+        acc = {row: per_seed[row][seed]["acc"] for row in ROWS}
+        assert not any(per_seed[row][seed]["diverged"] for row in ROWS), seed
+        for w in TABLE_WINDOWS:
+            assert min(ROWS, key=lambda row: acc[row][w]) == "skyhook_active", (seed, w)
+            worse_passive = max(acc["low_damping"][w], acc["high_damping"][w])
+            assert acc["skyhook_mr_forward"][w] < worse_passive and acc["skyhook_mr_inverse"][w] < worse_passive
+            if w in ("0-2.5", "0-3.5"):
+                assert acc["high_damping"][w] > factor * acc["low_damping"][w], (seed, w)
+                assert acc["high_damping"][w] > THESIS_ISO_LIMITS[w] > acc["skyhook_active"][w], (seed, w)
 
 
 def _active_run_by_hand(zr_dot, settings, car: QuarterCarParameters, h=1e-3):
