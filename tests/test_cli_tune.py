@@ -104,22 +104,31 @@ def test_another_plant_and_partial_initial_estimates(tmp_path):
 @pytest.mark.parametrize("ratio, iterations", [("1:1", 40), ("1:3", 70)])
 def test_defaults_are_the_thesis_settings(ratio, iterations, tmp_path, monkeypatch):
     """Defaults reach ``tune``: the table's initial estimates, the thesis' iterations, 150 s, step 0.5,
-    no safeguards; the run itself is shortened to two iterations of 5 s."""
+    no safeguards. The run itself is shortened to two iterations of 5 s with the step scaled by 1e-9, so its
+    outcome is known by construction: the estimates stay at the table's initial controller, which the command
+    has checked to be stable on the plant, every experiment repeats the first, the run completes and exits 0.
+    (With the full step these 5 s runs leave the positive range at iteration 1 and exit 1: the diverging case
+    is tested on its own below.)"""
     seen = {}
     real = identification.ift.tune
 
     def shortened(rig, rho0, u_m, settings, truth=None, progress=None):
         seen.update(rho0=np.array(rho0), n=len(u_m), settings=settings, truth=truth)
-        return real(rig, rho0, u_m[:500], dataclasses.replace(settings, iterations=2), truth, progress)
+        negligible = dataclasses.replace(settings, iterations=2, step_size=1e-9 * settings.step_size)
+        return real(rig, rho0, u_m[:500], negligible, truth, progress)
 
     monkeypatch.setattr(identification.ift, "tune", shortened)
     code, out = _tune(tmp_path, ratio=ratio, method="thesis")
-    assert code in (0, 1)
     assert dict(zip(RHO_NAMES, seen["rho0"].tolist())) == pytest.approx(TABLE_INITIAL[ratio])
     assert seen["settings"].iterations == iterations and seen["n"] == 15000
     assert seen["settings"].step_size == 0.5 and not seen["settings"].safeguards.any
     assert seen["settings"].method == "thesis" and seen["truth"] is None
-    assert json.loads(out.read_text())["settings"]["iterations"] == iterations
+    result = json.loads(out.read_text())
+    assert result["settings"]["iterations"] == iterations
+    assert code == 0 and result["status"] == "completed" and result["rejected"] == [False, False]
+    assert result["rho_final"] == pytest.approx(TABLE_INITIAL[ratio], rel=1e-6, abs=1e-9)
+    # two experiments of (nearly) the same loop on other noise: the same cost within a few per cent
+    assert result["J"][1] == pytest.approx(result["J"][0], rel=0.05)
 
 
 def test_diverging_run_exits_1_with_its_best_iterate(tmp_path, capsys):
