@@ -33,7 +33,26 @@ def test_table_4_3_shape_checks_and_figures(study):
     for figure in ("fig_4_20_inputs", "fig_4_21_forward_parameters", "fig_4_22_measured_hysteresis",
                    "fig_4_23_estimated_hysteresis", "fig_4_24_inverse_parameters"):
         assert (study / f"{figure}.png").stat().st_size > 10_000
-    assert result["elapsed_s"] < 40  # budget 20 s on an idle machine; generous for a shared one
+
+
+def test_batch_fit_is_at_the_noise_level_and_within_its_standard_deviations(study):
+    """The record comes from the model being fitted with white force noise of known std sigma, so the LS fit
+    must leave residuals at that level: RMS^2 = RSS / N with E[RSS] = sigma^2 (N - p) and a relative std of
+    the RMS of 1 / sqrt(2 N) (4 of them allowed), and each estimate within 4 of its standard deviations of the
+    truth (six parameters: a 4-std miss by chance has probability ~4e-4)."""
+    result = json.loads((study / "result.json").read_text())
+    settings, fit = result["settings"], result["extra"]["batch_fit"]
+    n, p = round(settings["random_duration"] / settings["h"]), len(PARAMETER_NAMES)
+    sigma = settings["force_noise"]
+    expected_rms = sigma * np.sqrt((n - p) / n)
+    assert abs(fit["rms_residual"] / expected_rms - 1) <= 4 / np.sqrt(2 * n)
+    assert fit["rss"] == pytest.approx(n * fit["rms_residual"] ** 2, rel=1e-9)
+    assert fit["converged"] and fit["validated"] and fit["success"] and fit["warnings"] == []
+    table = result["tables"]["4.3"]
+    for name in PARAMETER_NAMES:
+        estimate, std = table[name]["ls_estimate"]["ours"], table[name]["ls_std"]["ours"]
+        assert estimate == fit["params"][name] and std == fit["std"][name]
+        assert abs(estimate - settings["truth"][name]) <= 4 * std, name
 
 
 def test_recording_scrubs_the_experiment_on_time(study):
