@@ -10,6 +10,7 @@ through CasADi's compiled rollout where that kernel cannot be built.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -27,41 +28,278 @@ from workbench.plants.stribeck import StribeckParameters
 
 MAX_BLOCKS = 10
 
+THESIS_LOGS = (False, False, False, True, False)
+"""Which of ``C, F_S, F_C, V_S, sigma_S`` the thesis' swarm searches as ``log10`` (only ``V_S``)."""
+
+RECORD_LOGS = (True, True, True, True, False)
+"""The record-derived region searches every parameter that spans decades as ``log10`` (all but ``sigma_S``)."""
+
 
 def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
-    """Box of the swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
+    """Box of the thesis' swarm: ``[C, F_S, F_C, log10 V_S, sigma_S, w_1..N, log10 k_1..N]``.
 
     ``C`` in 1..100 N/s (thesis 24), ``F_S`` 0.5..2 N, ``F_C`` 0.05..0.6 N, ``V_S`` 3e-5..1e-2 m/s,
     ``sigma_S`` 0.3..2, block weights 0.05..1 (normalised to ``alpha``, eq. 5.4 needs
-    ``sum alpha_i = 1``), ``k_i`` 1e3..3e4 N/m: a box around the thesis' orders of magnitude.
+    ``sum alpha_i = 1``), ``k_i`` 1e3..3e4 N/m: a box around the thesis' orders of magnitude
+    (:data:`THESIS_REGION`; records of other machines need :func:`search_region_from_record`).
     """
     lower = [1.0, 0.5, 0.05, -4.5, 0.3] + [0.05] * n_blocks + [3.0] * n_blocks
     upper = [100.0, 2.0, 0.6, -2.0, 2.0] + [1.0] * n_blocks + [4.5] * n_blocks
     return np.array(lower), np.array(upper)
 
 
-def to_params(theta, n_blocks: int) -> GMSParameters:
-    """The GMS parameters of a swarm position (alpha normalised, blocks ordered by decreasing k)."""
+REGION_NAMES = ("C", "F_S", "F_C", "V_S", "sigma_S", "k")
+"""Parameters with a search range; ``--bounds`` takes these names (``k`` bounds every block's stiffness)."""
+
+REGION_UNITS = {"C": "N/s", "F_S": "N", "F_C": "N", "V_S": "m/s", "sigma_S": "-", "k": "N/m"}
+
+PHYSICAL_RANGE = {"C": (0.0, math.inf), "F_S": (0.0, math.inf), "F_C": (0.0, math.inf), "V_S": (0.0, math.inf),
+                  "sigma_S": (0.0, 10.0), "k": (0.0, math.inf)}
+"""Open lower and closed upper limits a bound must respect (every parameter positive; the Stribeck
+exponent at most 10, beyond which ``s(v)`` is a step)."""
+
+WEIGHT_RANGE = (0.05, 1.0)
+"""Range of the block weights ``w_i`` (``alpha_i = w_i / sum w``): any share from about 1/20 of the others up."""
+
+EDGE_FRACTION = 0.005
+"""An estimate within this fraction of a range's width (in search coordinates) of a bound is "at the edge"."""
+
+
+@dataclass(frozen=True)
+class SearchRegion:
+    """Where the swarm and the NLP look for the GMS parameters, and in which coordinates.
+
+    Attributes
+    ----------
+    bounds : dict
+        ``name -> (low, high)`` in physical units for :data:`REGION_NAMES` (``k`` for every block).
+    logs : tuple of bool
+        Which of ``C, F_S, F_C, V_S, sigma_S`` are searched as ``log10`` (``k`` always is).
+    unit : bool
+        The swarm searches the unit cube, mapped affinely to the coordinate box (True), or the
+        coordinate box itself (the thesis' swarm, kept so that its studies reproduce bit for bit; a
+        particle swarm is invariant under per-coordinate affine maps up to rounding).
+    rules : dict
+        ``name -> how the range was obtained``, in words.
+    """
+
+    bounds: dict
+    logs: tuple = RECORD_LOGS
+    unit: bool = True
+    rules: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        missing = [n for n in REGION_NAMES if n not in self.bounds]
+        if missing:
+            raise InputError(f"bounds: missing range(s) for {', '.join(missing)}")
+        for name in REGION_NAMES:
+            check_bound(name, *self.bounds[name])
+
+    def box(self, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)`` of ``[c_C, c_F_S, c_F_C, c_V_S, c_sigma_S, w_1..N, log10 k_1..N]``, ``c = log10`` where logged."""
+        lower, upper = [], []
+        for name, logged in zip(REGION_NAMES[:5], self.logs):
+            low, high = self.bounds[name]
+            lower.append(math.log10(low) if logged else low)
+            upper.append(math.log10(high) if logged else high)
+        k_low, k_high = (math.log10(x) for x in self.bounds["k"])
+        lower += [WEIGHT_RANGE[0]] * n_blocks + [k_low] * n_blocks
+        upper += [WEIGHT_RANGE[1]] * n_blocks + [k_high] * n_blocks
+        return np.array(lower), np.array(upper)
+
+    def to_params(self, theta, n_blocks: int) -> GMSParameters:
+        """The model at coordinates ``theta`` (:func:`to_params` with this region's ``logs``)."""
+        return to_params(theta, n_blocks, self.logs)
+
+    def theta_of(self, params: GMSParameters) -> np.ndarray:
+        """Coordinates of ``params`` (inverse of :meth:`to_params` up to the scale of ``w``, taken as ``alpha``)."""
+        st = params.stribeck
+        head = [params.C, st.F_S, st.F_C, st.V_S, st.sigma_S]
+        head = [math.log10(x) if logged else x for x, logged in zip(head, self.logs)]
+        return np.concatenate([head, params.alpha, np.log10(params.k)])
+
+    def edges(self, theta, n_blocks: int) -> list[str]:
+        """Names of the parameters within :data:`EDGE_FRACTION` of a bound, with the bound ("F_C at its upper bound")."""
+        lower, upper = self.box(n_blocks)
+        theta = np.asarray(theta, dtype=float)
+        z = (theta - lower) / (upper - lower)
+        names = list(REGION_NAMES[:5]) + [None] * n_blocks + [f"k_{i + 1}" for i in range(n_blocks)]
+        order = np.argsort(-theta[5 + n_blocks:])  # blocks are reported by decreasing k
+        rank = {int(j): i for i, j in enumerate(order)}
+        found = []
+        for j, name in enumerate(names):
+            if name is None:
+                continue
+            if name.startswith("k_"):
+                name = f"k_{rank[j - 5 - n_blocks] + 1}"
+            if z[j] <= EDGE_FRACTION:
+                found.append(f"{name} at its lower bound")
+            elif z[j] >= 1 - EDGE_FRACTION:
+                found.append(f"{name} at its upper bound")
+        return found
+
+    def with_bounds(self, overrides: dict) -> "SearchRegion":
+        """This region with the ranges in ``overrides`` (``name -> (low, high)``) replaced."""
+        bounds, rules = dict(self.bounds), dict(self.rules)
+        for name, (low, high) in overrides.items():
+            if name not in REGION_NAMES:
+                raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(REGION_NAMES)}")
+            bounds[name] = check_bound(name, low, high)
+            rules[name] = "given by --bounds"
+        return SearchRegion(bounds=bounds, logs=self.logs, unit=self.unit, rules=rules)
+
+    def to_json(self) -> dict:
+        """Ranges, coordinates and rules by name."""
+        logged = dict(zip(REGION_NAMES[:5], self.logs), k=True)
+        return {name: {"low": float(self.bounds[name][0]), "high": float(self.bounds[name][1]),
+                       "unit": REGION_UNITS[name], "log10": bool(logged[name]), "rule": self.rules.get(name, "")}
+                for name in REGION_NAMES}
+
+
+def check_bound(name: str, low, high) -> tuple[float, float]:
+    """``(low, high)`` as floats, or an :class:`InputError` naming ``name`` (non-number, ``low >= high``,
+    outside :data:`PHYSICAL_RANGE`)."""
+    try:
+        low, high = float(low), float(high)
+    except (TypeError, ValueError):
+        raise InputError(f"--bounds {name}: expected numbers LO:HI, got {low!r}:{high!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise InputError(f"--bounds {name}: LO and HI must be finite numbers, got {low!r}:{high!r}")
+    if not low < high:
+        raise InputError(f"--bounds {name}: LO must be below HI, got {low!r}:{high!r}")
+    floor, ceiling = PHYSICAL_RANGE[name]
+    if not (low > floor and high <= ceiling):
+        raise InputError(f"--bounds {name}: outside the physical range ({floor:g}, {ceiling:g}] "
+                         f"{REGION_UNITS[name]}, got {low!r}:{high!r}")
+    return low, high
+
+
+def parse_bounds(text: str) -> dict:
+    """``"F_C=1:50,k=1e3:1e8"`` -> ``{"F_C": (1.0, 50.0), "k": (1e3, 1e8)}``, errors naming ``--bounds``."""
+    overrides = {}
+    for part in str(text).split(","):
+        name, sep, rest = part.strip().partition("=")
+        low, colon, high = rest.partition(":")
+        if not sep or not colon:
+            raise InputError(f"--bounds: expected NAME=LO:HI[,NAME=LO:HI...], got {part.strip()!r}")
+        name = name.strip()
+        if name not in REGION_NAMES:
+            raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(REGION_NAMES)}")
+        if name in overrides:
+            raise InputError(f"--bounds: {name} given twice")
+        overrides[name] = check_bound(name, low.strip(), high.strip())
+    return overrides
+
+
+THESIS_REGION = SearchRegion(
+    bounds={"C": (1.0, 100.0), "F_S": (0.5, 2.0), "F_C": (0.05, 0.6), "V_S": (10 ** -4.5, 10 ** -2.0),
+            "sigma_S": (0.3, 2.0), "k": (1e3, 10 ** 4.5)},
+    logs=THESIS_LOGS, unit=False, rules={name: "the thesis' box (search_bounds)" for name in REGION_NAMES})
+"""The thesis' box (:func:`search_bounds`) in the thesis' coordinates: the studies' swarm."""
+
+
+def velocity_noise_std(v) -> float:
+    """Standard deviation (m/s) of the white measurement noise on ``v``, estimated from the record itself.
+
+    Rule: the third differences ``d_k = v_{k+1} - 3 v_k + 3 v_{k-1} - v_{k-2}`` of white noise have the
+    variance ``20 sigma^2``, and remove a smooth velocity up to its second derivative; the estimate is
+    ``1.4826 MAD(d) / sqrt(20)`` (the median absolute deviation, so that the few samples at kinks of the
+    velocity, at break-away and sticking, do not count). Biased upwards where the velocity has content
+    near the Nyquist frequency (a stick oscillation sampled coarsely).
+    """
+    v = np.asarray(v, dtype=float).ravel()
+    if v.size < 8:
+        return 0.0
+    d = np.diff(v, 3)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(20.0))
+
+
+def _slope(v: np.ndarray, Ts: float, half: int = 3) -> np.ndarray:
+    """Local least-squares slope of ``v`` over ``2 half + 1`` samples (edges: one-sided by padding)."""
+    j = np.arange(-half, half + 1)
+    kernel = j / (np.sum(j ** 2) * Ts)
+    padded = np.pad(v, half, mode="edge")
+    return np.convolve(padded, kernel[::-1], mode="valid")
+
+
+def search_region_from_record(data: ExperimentData, mass: float, substeps: int = 10) -> SearchRegion:
+    """The search region of a force-velocity record, from the record itself (scale-free).
+
+    Rules (``v_max = max |v|``, ``T`` the record's duration, ``Ts`` its sampling interval):
+
+    * friction level ``F_slide``: the median of ``(u - m dv/dt) sgn(v)`` over the samples that slide
+      (``|v| > max(0.2 v_max, 5 sigma_v)``, ``dv/dt`` a 7-sample least-squares slope, ``sigma_v``
+      from :func:`velocity_noise_std`), the friction force while sliding; if it is not positive, half
+      of ``max |u|``;
+    * ``F_C`` in ``[F_slide / 10, 3 F_slide]`` (sliding friction is at least ``F_C`` in steady sliding;
+      a lag can keep it up to ``F_S`` above);
+    * ``F_S`` in ``[F_slide / 10, max(10 F_slide, 2 max |u|)]`` (the break-away level: the force held while
+      the mass sticks, at most twice the largest force, a stuck mass overshooting a step by at most 2);
+    * ``V_S`` in ``[v_max / 3000, 2 v_max]``: the Stribeck drop lies within the velocities seen, or
+      below them;
+    * ``C`` in ``[F_slide / (10 T), 10 F_slide / Ts]``: a friction lag ``s / C`` between a tenth of a
+      sample and ten record lengths;
+    * ``k`` in ``[m (4 pi / T)^2, m (5 substeps / (10 Ts))^2 ... ]`` i.e. a stick oscillation
+      ``sqrt(k / m)`` with at least two periods in the record and at most ``0.5 / h``
+      (``h = Ts / substeps``: the estimator's integration stays accurate);
+    * ``sigma_S`` in ``[0.3, 3]``.
+
+    ``C, F_S, F_C, V_S`` and ``k`` are searched as ``log10`` (:data:`RECORD_LOGS`), the swarm in the
+    unit cube. Every range can be overridden (:meth:`SearchRegion.with_bounds`, ``--bounds``).
+    """
+    mass = require_positive("mass", mass, "kg")
+    validate_friction_record(data)
+    v, u, Ts = np.asarray(data.y, dtype=float), np.asarray(data.u, dtype=float), float(data.Ts)
+    v_max, u_max = float(np.max(np.abs(v))), float(np.max(np.abs(u)))
+    duration = Ts * v.size
+    noise = velocity_noise_std(v)
+    sliding = np.abs(v) > max(0.2 * v_max, 5 * noise)
+    friction = (u - mass * _slope(v, Ts)) * np.sign(v)
+    level = float(np.median(friction[sliding])) if np.any(sliding) else 0.0
+    level_rule = "median of (u - m dv/dt) sgn(v) while sliding"
+    if not (level > 0 and math.isfinite(level)):
+        level, level_rule = 0.5 * u_max, "half the largest force (no positive sliding friction found)"
+    if u_max == 0:
+        raise InputError("column u: the force is zero throughout, so the record cannot show friction")
+    h = Ts / int(substeps)
+    bounds = {"F_C": (level / 10, 3 * level), "F_S": (level / 10, max(10 * level, 2 * u_max)),
+              "V_S": (v_max / 3000, 2 * v_max), "C": (level / (10 * duration), 10 * level / Ts),
+              "sigma_S": (0.3, 3.0), "k": (mass * (4 * math.pi / duration) ** 2, mass * (0.5 / h) ** 2)}
+    rules = {"F_C": f"F_slide / 10 .. 3 F_slide, F_slide = {level:.4g} N ({level_rule})",
+             "F_S": f"F_slide / 10 .. max(10 F_slide, 2 max|u| = {2 * u_max:.4g} N)",
+             "V_S": f"v_max / 3000 .. 2 v_max, v_max = {v_max:.4g} m/s",
+             "C": f"lag s/C between Ts/10 and 10 T: F_slide / (10 T) .. 10 F_slide / Ts (T = {duration:.4g} s)",
+             "sigma_S": "0.3 .. 3",
+             "k": "stick oscillation sqrt(k/m) from two periods per record to 0.5 / h (h = Ts / substeps)"}
+    return SearchRegion(bounds=bounds, logs=RECORD_LOGS, unit=True, rules=rules)
+
+
+def to_params(theta, n_blocks: int, logs: tuple = THESIS_LOGS) -> GMSParameters:
+    """The GMS parameters of a swarm position (alpha normalised, blocks ordered by decreasing k).
+
+    ``logs`` flags which of ``C, F_S, F_C, V_S, sigma_S`` the position holds as ``log10`` (the
+    thesis' coordinates by default: only ``V_S``); ``k`` is always ``log10``.
+    """
     theta = np.asarray(theta, dtype=float)
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
     order = np.argsort(-log_k)
-    F_S, F_C = theta[1], theta[2]
-    return GMSParameters(C=theta[0], alpha=tuple(weights[order] / weights.sum()), k=tuple(10 ** log_k[order]),
-                         stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=10 ** theta[3], sigma_S=theta[4]))
+    C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    return GMSParameters(C=C, alpha=tuple(weights[order] / weights.sum()), k=tuple(10 ** log_k[order]),
+                         stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=V_S, sigma_S=sigma_S))
 
 
-def _to_p(theta: ca.SX, n_blocks: int) -> ca.SX:
+def _to_p(theta: ca.SX, n_blocks: int, logs: tuple = THESIS_LOGS) -> ca.SX:
     """Swarm position -> GMS vector (``alpha_i = w_i / sum w``, ``F_C <= F_S``, logarithms undone)."""
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    return ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]), 10 ** theta[3], theta[4],
-                      weights / ca.sum1(weights), 10 ** log_k)
+    C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    return ca.vertcat(C, F_S, ca.fmin(F_C, F_S), V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
 
 
 def _scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
-                       parallelization: str) -> ca.Function:
+                       parallelization: str, logs: tuple = THESIS_LOGS) -> ca.Function:
     rollout = gms_mass_rollout(n_blocks, Ts, n, substeps)
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
-    mapping = ca.Function("to_p", [theta], [_to_p(theta, n_blocks)])
+    mapping = ca.Function("to_p", [theta], [_to_p(theta, n_blocks, logs)])
     th = ca.MX.sym("theta", 5 + 2 * n_blocks)
     m = ca.MX.sym("m")
     u = ca.MX.sym("u", 1, n)
@@ -72,10 +310,11 @@ def _scalar_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particle
     return one.map(f"gms_swarm_cost_{parallelization}", parallelization, particles, [1, 2, 3], [], options)
 
 
-def _lane_swarm_parts(n_blocks: int, Ts: float, substeps: int) -> tuple[ca.Function, ca.Function]:
+def _lane_swarm_parts(n_blocks: int, Ts: float, substeps: int,
+                      logs: tuple = THESIS_LOGS) -> tuple[ca.Function, ca.Function]:
     """``prepare`` and ``step`` of the lane kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71."""
     theta, m = ca.SX.sym("theta", 5 + 2 * n_blocks), ca.SX.sym("m")
-    prepare = ca.Function("to_p", [theta, m], [ca.vertcat(m, _to_p(theta, n_blocks))])
+    prepare = ca.Function("to_p", [theta, m], [ca.vertcat(m, _to_p(theta, n_blocks, logs))])
     step = gms_mass_step(n_blocks, Ts, substeps)
     x, p = ca.SX.sym("x", step.nnz_in(0)), ca.SX.sym("p", step.nnz_in(2))
     u, v, acc = ca.SX.sym("u"), ca.SX.sym("v"), ca.SX.sym("acc")
@@ -84,7 +323,12 @@ def _lane_swarm_parts(n_blocks: int, Ts: float, substeps: int) -> tuple[ca.Funct
     return prepare, cost_step
 
 
-def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto", lanes: int = 0):
+def _kernel_name(lanes: int, logs: tuple) -> str:
+    return f"gms_swarm_lanes{lanes}" if tuple(logs) == THESIS_LOGS else f"gms_swarm_log_lanes{lanes}"
+
+
+def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind: str = "auto", lanes: int = 0,
+                      logs: tuple = THESIS_LOGS):
     """The lane-parallel cost kernel (:func:`workbench.lanes.lane_rollout_cost`) of eq. 5.71, or ``(None, None)``.
 
     Per lane: ``p = [m, to_p(theta)]``, then :func:`~workbench.plants.friction.gms_mass_step` over
@@ -94,12 +338,12 @@ def lane_swarm_kernel(n_blocks: int, Ts: float, n: int, substeps: int, math_kind
     if not lanes_enabled():
         return None, None
     lanes = lanes or 2 * lane_width()
-    prepare, cost_step = _lane_swarm_parts(n_blocks, Ts, substeps)
-    return lane_rollout_cost(f"gms_swarm_lanes{lanes}", prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
+    prepare, cost_step = _lane_swarm_parts(n_blocks, Ts, substeps, logs)
+    return lane_rollout_cost(_kernel_name(lanes, logs), prepare, cost_step, n, lanes=lanes, math_kind=math_kind)
 
 
 def prebuild_swarm_costs(block_counts, Ts: float, n: int, substeps: int, particles: int,
-                         parallelization: str = "thread") -> None:
+                         parallelization: str = "thread", logs: tuple = THESIS_LOGS) -> None:
     """Compile the lane kernels :func:`swarm_cost` needs for several block counts side by side (gcc takes
     1-3 s a kernel); without lane kernels here, nothing happens."""
     if not lanes_enabled():
@@ -108,10 +352,10 @@ def prebuild_swarm_costs(block_counts, Ts: float, n: int, substeps: int, particl
     _, _, calls = share_plan(particles, parallelization, width)
     kernels = []
     for b in dict.fromkeys(block_counts):
-        prepare, cost_step = _lane_swarm_parts(b, Ts, substeps)
+        prepare, cost_step = _lane_swarm_parts(b, Ts, substeps, logs)
         for groups in sorted(set(calls)):
             lanes = groups * width
-            kernels.append((f"gms_swarm_lanes{lanes}", prepare, cost_step, n, lanes))
+            kernels.append((_kernel_name(lanes, logs), prepare, cost_step, n, lanes))
     prebuild_rollout_costs(kernels)
 
 
@@ -135,16 +379,16 @@ def share_plan(particles: int, parallelization: str, width: int) -> tuple[int, i
 
 
 def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int, parallelization: str,
-                     width: int) -> ca.Function | None:
+                     width: int, logs: tuple = THESIS_LOGS) -> ca.Function | None:
     """The swarm split evenly over the threads, each share in calls of the lane kernel (see
     :func:`share_calls`), padded with copies of the share's last particle; None if a kernel fails."""
     dim = 5 + 2 * n_blocks
     threads, share, calls = share_plan(particles, parallelization, width)
     if len(set(calls)) > 1:
-        prebuild_swarm_costs([n_blocks], Ts, n, substeps, particles, parallelization)
+        prebuild_swarm_costs([n_blocks], Ts, n, substeps, particles, parallelization, logs)
     kernels = {}
     for groups in set(calls):
-        kernels[groups], _ = lane_swarm_kernel(n_blocks, Ts, n, substeps, lanes=groups * width)
+        kernels[groups], _ = lane_swarm_kernel(n_blocks, Ts, n, substeps, lanes=groups * width, logs=logs)
         if kernels[groups] is None:
             return None
     lanes = sum(calls) * width
@@ -173,7 +417,7 @@ def _lane_swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles:
 
 @lru_cache(maxsize=8)
 def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
-               parallelization: str = "thread", implementation: str = "lanes") -> ca.Function:
+               parallelization: str = "thread", implementation: str = "lanes", logs: tuple = THESIS_LOGS) -> ca.Function:
     """``(Theta (dim x particles), m, u (1 x N), v (1 x N)) -> (J (1 x particles))``: eq. 5.71 for the swarm.
 
     Parameters
@@ -191,16 +435,37 @@ def swarm_cost(n_blocks: int, Ts: float, n: int, substeps: int, particles: int,
         cannot be built, ``"scalar"``: CasADi's generated C of the rollout
         (:func:`~workbench.plants.friction.gms_mass_rollout`) mapped over the particles. The two
         agree to rounding, which a stick/slip event can amplify (rarely, up to ~1e-4 relative).
+    logs : tuple of bool
+        Which of ``C, F_S, F_C, V_S, sigma_S`` the columns of ``Theta`` hold as ``log10``
+        (:data:`THESIS_LOGS` or :data:`RECORD_LOGS`).
     """
+    logs = tuple(bool(x) for x in logs)
     if implementation not in ("lanes", "scalar"):
         raise InputError(f"implementation: 'lanes' or 'scalar', got {implementation!r}")
     if parallelization not in ("thread", "serial"):
         raise InputError(f"parallelization: 'thread' or 'serial', got {parallelization!r}")
     if implementation == "lanes" and lanes_enabled():
-        cost = _lane_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, lane_width())
+        cost = _lane_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, lane_width(), logs)
         if cost is not None:
             return cost
-    return _scalar_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization)
+    return _scalar_swarm_cost(n_blocks, Ts, n, substeps, particles, parallelization, logs)
+
+
+STALL_WINDOW = 0.2
+"""The swarm has *converged* when its best cost fell by less than :data:`STALL_TOLERANCE` (relative) over
+the last ``STALL_WINDOW`` of its iterations (at least 5)."""
+
+STALL_TOLERANCE = 1e-3
+
+
+def swarm_converged(history) -> bool:
+    """Whether a swarm's best cost stopped improving (:data:`STALL_WINDOW`, :data:`STALL_TOLERANCE`)."""
+    history = np.asarray(history, dtype=float)
+    window = max(5, int(round(STALL_WINDOW * (history.size - 1))))
+    if history.size <= window or not np.isfinite(history[-1]):
+        return False
+    before = history[-1 - window]
+    return bool(before - history[-1] <= STALL_TOLERANCE * abs(before))
 
 
 @dataclass
@@ -216,18 +481,42 @@ class GMSFit:
     cost : float
         Eq. 5.71 at ``params`` ((m/s)^2).
     swarm : PSOResult
-        The swarm's record (best cost per iteration, evaluations).
+        The swarm's record (best cost per iteration, evaluations); with zoom stages, the last
+        stage's, and ``history`` the concatenation.
+    x : ndarray
+        ``params`` in the region's coordinates (:meth:`SearchRegion.box`).
+    region : SearchRegion
+        Where the swarm searched.
+    history : ndarray
+        Best cost after each iteration over every stage.
     """
 
     blocks: int
     params: GMSParameters
     cost: float
     swarm: PSOResult = field(repr=False)
+    x: np.ndarray = field(default=None, repr=False)
+    region: "SearchRegion" = field(default=None, repr=False)
+    history: np.ndarray = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.x is None:
+            self.x = np.asarray(self.swarm.x, dtype=float)
+        if self.region is None:
+            self.region = THESIS_REGION
+        if self.history is None:
+            self.history = np.asarray(self.swarm.history, dtype=float)
+
+    @property
+    def converged(self) -> bool:
+        """The best cost stopped improving (:func:`swarm_converged`)."""
+        return swarm_converged(self.history)
 
     def to_json(self) -> dict:
         """Parameters by name, cost and evaluations."""
         return {"blocks": self.blocks, "params": dict(zip(self.params.names(), self.params.vector().tolist())),
-                "cost": self.cost, "nfev": self.swarm.nfev, "cost_per_iteration": self.swarm.history.tolist()}
+                "cost": self.cost, "converged": self.converged, "nfev": self.swarm.nfev,
+                "cost_per_iteration": self.history.tolist()}
 
 
 def validate_friction_record(data: ExperimentData) -> None:
@@ -239,7 +528,9 @@ def validate_friction_record(data: ExperimentData) -> None:
 
 
 def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Generator,
-                 swarm: PSOSettings | None = None, substeps: int = 10, progress=None) -> dict[int, GMSFit]:
+                 swarm: PSOSettings | None = None, substeps: int = 10, progress=None,
+                 region: SearchRegion | None = None, zoom: int = 0, zoom_width: float = 0.1,
+                 iteration_progress=None) -> dict[int, GMSFit]:
     """PSO identification of the GMS friction for each block count in ``blocks`` (thesis 5.6.1).
 
     Parameters
@@ -256,6 +547,17 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
         The thesis' settings by default.
     substeps : int
         Integration substeps per sample of the rollout.
+    progress : callable, optional
+        ``progress(blocks, best_cost)`` after each block count.
+    region : SearchRegion, optional
+        The thesis' box (:data:`THESIS_REGION`) by default; :func:`search_region_from_record` for a
+        record of another machine.
+    zoom : int
+        Further swarms after the first, each in the unit-cube box of half-width ``zoom_width``
+        (per coordinate, clipped to the region) around the best position so far, started from it
+        and uniform draws around it (0: the thesis' single swarm).
+    iteration_progress : callable, optional
+        ``iteration_progress(blocks, stage, iteration, best_cost)`` after every swarm iteration.
 
     Returns
     -------
@@ -268,18 +570,52 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
     if bad or not blocks:
         raise InputError(f"blocks must be integers in 1..{MAX_BLOCKS}, got {bad or blocks}")
     validate_friction_record(data)
+    region = THESIS_REGION if region is None else region
+    if not isinstance(region, SearchRegion):
+        raise InputError(f"region: expected a SearchRegion, got {type(region).__name__}")
+    if isinstance(zoom, bool) or not isinstance(zoom, (int, np.integer)) or zoom < 0:
+        raise InputError(f"zoom must be an integer >= 0, got {zoom!r}")
+    if not 0 < zoom_width <= 0.5:
+        raise InputError(f"zoom_width must lie in (0, 0.5], got {zoom_width!r}")
     swarm = swarm or PSOSettings()
     u, v = data.u[None, :], data.y[None, :]
     fits = {}
-    prebuild_swarm_costs(blocks, float(data.Ts), data.n_samples, int(substeps), swarm.particles)
+    prebuild_swarm_costs(blocks, float(data.Ts), data.n_samples, int(substeps), swarm.particles, logs=region.logs)
     for b in blocks:
-        cost = swarm_cost(b, float(data.Ts), data.n_samples, int(substeps), swarm.particles)
+        cost = swarm_cost(b, float(data.Ts), data.n_samples, int(substeps), swarm.particles, logs=region.logs)
         objective = lambda positions, cost=cost: evaluate(cost, positions.T, mass, u, v)[0].ravel()
-        lower, upper = search_bounds(b)
-        result = pso(objective, lower, upper, rng, swarm)
-        fits[b] = GMSFit(blocks=b, params=to_params(result.x, b), cost=result.fun, swarm=result)
+        lower, upper = region.box(b)
+        width = upper - lower
+        stage_progress = None
+        if iteration_progress:
+            stage_progress = lambda r, J, b=b, stage=0: iteration_progress(b, stage, r, J)  # noqa: E731
+        if region.unit:
+            unit_objective = lambda z, objective=objective, lower=lower, width=width: objective(lower + z * width)
+            dim = lower.size
+            result = pso(unit_objective, np.zeros(dim), np.ones(dim), rng, swarm, progress=stage_progress)
+            history = [result.history]
+            for stage in range(1, zoom + 1):
+                low = np.clip(result.x - zoom_width, 0.0, 1.0)
+                high = np.clip(result.x + zoom_width, 0.0, 1.0)
+                high = np.where(high > low, high, np.minimum(low + 1e-9, 1.0))
+                low = np.where(high > low, low, high - 1e-9)
+                start = low + rng.random((swarm.particles, dim)) * (high - low)
+                start[0] = result.x
+                if iteration_progress:
+                    stage_progress = lambda r, J, b=b, stage=stage: iteration_progress(b, stage, r, J)  # noqa: E731
+                zoomed = pso(unit_objective, low, high, rng, swarm, initial=start, progress=stage_progress)
+                history.append(zoomed.history[1:])
+                if zoomed.fun <= result.fun:
+                    result = zoomed
+            theta = lower + result.x * width
+            history = np.minimum.accumulate(np.concatenate(history))
+        else:
+            result = pso(objective, lower, upper, rng, swarm, progress=stage_progress)
+            theta, history = result.x, result.history
+        fits[b] = GMSFit(blocks=b, params=region.to_params(theta, b), cost=float(history[-1]), swarm=result,
+                         x=np.asarray(theta, dtype=float), region=region, history=np.asarray(history))
         if progress:
-            progress(b, result.fun)
+            progress(b, fits[b].cost)
     return fits
 
 
