@@ -316,3 +316,278 @@ def sensitivity_comparison(params: GMSParameters, mass: float, u, Ts: float, eps
     fd_fd = {name: [gap(fd[k + 1], fd[k])[j] for k in range(len(fd) - 1)] for j, name in enumerate(names)}
     return {"names": list(names), "relative_steps": [float(r) for r in relative_steps], "eps": float(eps),
             "hybrid_ad_vs_fd": per_step(hybrid_ad), "smoothed_vs_fd": per_step(smoothed), "fd_vs_fd": fd_fd}
+
+
+# --------------------------------------------------------------------------------------------------
+# The whole identification of a record, with its verdict (``workbench identify gms``)
+# --------------------------------------------------------------------------------------------------
+
+NOISE_TOLERANCE = 1.2
+"""The fit is *at the noise level* when the RMS simulation residual is at most this times the noise level
+estimated from the record (:func:`identification.gms.velocity_noise_std`)."""
+
+SECONDS_PER_BLOCK_SUBSTEP = 3e-9
+"""Measured wall time of the swarm per particle, sample, substep and block on the lead's two-core
+machine (0.53 s for 2550 particles x 2000 samples x 10 substeps x 4 blocks), rounded up: the basis
+of :func:`estimated_seconds`."""
+
+NLP_FACTOR = 8.0
+"""The NLP's work (500 screened starts, 3 starts x 4 continuation stages with sensitivities) in swarm units."""
+
+MODEL_HINT = "more blocks (--blocks), a wider search (--bounds) or another friction model (a viscous term, LuGre)"
+
+
+@dataclass
+class GMSIdentification:
+    """A GMS identification of one record with its verdict (the result of :func:`identify_gms_record`).
+
+    Attributes
+    ----------
+    method, solver : str
+        ``"pso"``, ``"nlp"`` or ``"pso+nlp"``; the NLP solver (None for ``"pso"``).
+    fits : dict
+        Block count -> fit (:class:`identification.gms.GMSFit` or
+        :class:`identification.gms_nlp.NLPFit`).
+    chosen : int
+        The reported block count: the smallest validated one, else the smallest within 5 % of the
+        best cost (:func:`identification.gms.chosen_block_count`).
+    region : SearchRegion
+        Where the search looked.
+    verdicts, diagnostics : dict
+        Block count -> :class:`identification.verdict.Verdict` and its numbers (noise level, RMS
+        residual, fit, residual tests, parameters at an edge).
+    identifiability : Identifiability or None
+        Cramer-Rao bounds of the chosen fit (None if not computed).
+    crb_valid : bool
+        The bounds hold: the residuals of the chosen fit are white and independent of the input (the
+        white-noise output-error model they assume is not contradicted) and the smoothed model used
+        for the sensitivities matches the hybrid one. Otherwise they are reported as not valid.
+    """
+
+    method: str
+    solver: str | None
+    fits: dict
+    chosen: int
+    region: object
+    verdicts: dict
+    diagnostics: dict
+    identifiability: Identifiability | None = None
+    crb_valid: bool = False
+    wall_time: float = 0.0
+
+    @property
+    def fit(self):
+        return self.fits[self.chosen]
+
+    @property
+    def verdict(self):
+        return self.verdicts[self.chosen]
+
+    def to_json(self) -> dict:
+        """The estimate, the verdict (``converged``, ``validated``, ``success``, ``warnings``), the bounds."""
+        fit = self.fit
+        bounds = self.identifiability.to_json() if self.identifiability is not None else None
+        if bounds is not None:
+            bounds["valid_for_this_fit"] = self.crb_valid
+        payload = {"method": self.method, "solver": self.solver, "chosen_blocks": self.chosen,
+                   "params": dict(zip(fit.params.names(), fit.params.vector().tolist())), "cost": fit.cost,
+                   **self.verdict.to_json(), "message": getattr(fit, "message", "particle swarm"),
+                   "diagnostics": self.diagnostics[self.chosen],
+                   "crb_std": bounds["crb_std"] if bounds is not None and self.crb_valid else None,
+                   "crb_std_valid": bool(self.crb_valid), "identifiability": bounds,
+                   "search_region": self.region.to_json(),
+                   "cost_per_block_count": {str(b): f.cost for b, f in self.fits.items()},
+                   "fits": {str(b): {**f.to_json(), **self.verdicts[b].to_json(), "diagnostics": self.diagnostics[b]}
+                            for b, f in self.fits.items()},
+                   "wall_time_s": self.wall_time}
+        return payload
+
+
+def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converged: bool, substeps: int = 10,
+                alpha: float = 0.01, noise_tolerance: float = NOISE_TOLERANCE):
+    """Validation of a GMS fit on its record: residual tests, noise level, search-region edges.
+
+    Checks (each failed one is a warning saying what it suggests):
+
+    * the simulation residual ``e = v - v_model`` (hybrid model from rest) is white and independent
+      of the force at ``alpha`` (:func:`identification.verdict.residual_checks`);
+    * the fit is at the noise level: ``rms(e) <= noise_tolerance * sigma_v`` with ``sigma_v`` the
+      noise level estimated from the record (:func:`identification.gms.velocity_noise_std`; the check
+      is skipped, with a warning, when that estimate is 0);
+    * no parameter sits within :data:`identification.gms.EDGE_FRACTION` of its search range's edge
+      (the block weights excepted): otherwise the region is suggested to be widened with ``--bounds``.
+
+    Returns
+    -------
+    (Verdict, dict)
+        The verdict and its numbers (``noise_std_estimate``, ``rms_residual``, ``fit_percent``,
+        ``residuals``, ``at_edge``).
+    """
+    from identification.gms import velocity_noise_std
+    from identification.residuals import fit_percent, residual_analysis
+    from identification.verdict import residual_checks, verdict
+
+    model = simulate_gms_mass(params, mass, data.u, data.Ts, substeps).v
+    e = data.y - model
+    analysis = residual_analysis(e, data.u, alpha=alpha)
+    checks = residual_checks(analysis, model_hint=MODEL_HINT, input_hint=MODEL_HINT)
+    sigma = velocity_noise_std(data.y)
+    rms = float(np.sqrt(np.mean(e ** 2)))
+    extra = []
+    if sigma > 0:
+        checks["fit_at_noise_level"] = (
+            rms <= noise_tolerance * sigma,
+            f"the RMS residual {rms:.3g} m/s is {rms / sigma:.3g} x the noise level {sigma:.3g} m/s estimated from the "
+            f"record (limit {noise_tolerance:g} x): the model does not reach the noise; try {MODEL_HINT}, or a longer "
+            f"search (--method pso+nlp)")
+    else:
+        extra.append("the noise level could not be estimated from the record (third differences vanish): the fit is "
+                     "not compared with it")
+    edges = region.edges(theta, params.n_blocks)
+    checks["inside_search_region"] = (
+        not edges, f"{', '.join(edges)} of the search region: the optimum may lie outside; widen it with "
+                   f"--bounds NAME=LO:HI (current ranges in the JSON's search_region)")
+    if not converged:
+        extra.append("the search did not converge (its best cost was still falling, or the hybrid model contradicts "
+                     "the smoothed fit): a longer search may find a better fit")
+    diagnostics = {"noise_std_estimate": sigma, "rms_residual": rms,
+                   "rms_over_noise": rms / sigma if sigma > 0 else None, "fit_percent": fit_percent(data.y, model),
+                   "residuals": analysis.summary(), "at_edge": edges}
+    return verdict(converged, checks, extra), diagnostics
+
+
+def estimated_seconds(n_samples: int, substeps: int, blocks, method: str, particles: int, iterations: int,
+                      zoom: int) -> float:
+    """Rough wall time (s) of :func:`identify_gms_record` from :data:`SECONDS_PER_BLOCK_SUBSTEP` (gcc excluded)."""
+    swarm_work = particles * (iterations + 1) * (1 + zoom)
+    per_block = float(n_samples) * substeps * SECONDS_PER_BLOCK_SUBSTEP
+    total = 0.0
+    for b in blocks:
+        if method in ("pso", "pso+nlp"):
+            total += swarm_work * per_block * b
+        if method in ("nlp", "pso+nlp"):
+            total += NLP_FACTOR * 2550 * per_block * b * (0.3 if method == "pso+nlp" else 1.0)
+    return total
+
+
+def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, method: str = "pso",
+                        solver: str = "ipopt", region=None, swarm=None, zoom: int = 1, substeps: int = 10,
+                        progress=None, iteration_progress=None, alpha: float = 0.01, bounds: bool = True
+                        ) -> GMSIdentification:
+    """Identify the GMS friction of a record, choose the block count and judge the result.
+
+    Parameters
+    ----------
+    data : ExperimentData
+        ``u`` (N), measured velocity ``y`` (m/s).
+    mass : float
+        Known mass (kg).
+    blocks : iterable of int
+        Block counts to try.
+    rng : numpy.random.Generator
+        The searches' randomness.
+    method : {"pso", "nlp", "pso+nlp"}
+        Swarm (with ``zoom`` stages), screened multi-start NLP, or the swarm polished by the NLP.
+    solver : {"ipopt", "lm"}
+        The NLP's solver.
+    region : SearchRegion, optional
+        By default from the record (:func:`identification.gms.search_region_from_record`).
+    swarm : PSOSettings, optional
+        The thesis' 50 x 50 by default.
+    bounds : bool
+        Compute the Cramer-Rao bounds of the chosen fit.
+
+    Returns
+    -------
+    GMSIdentification
+        ``verdict.converged``: the swarm stalled (:func:`identification.gms.swarm_converged`), or the
+        NLP's hybrid check held (for ``pso+nlp``: either); ``verdict.validated``: :func:`gms_verdict`.
+    """
+    import time
+
+    from identification.gms import chosen_block_count, identify_gms, search_region_from_record
+    from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, polish_gms
+
+    if method not in ("pso", "nlp", "pso+nlp"):
+        raise InputError(f"method: 'pso', 'nlp' or 'pso+nlp', got {method!r}")
+    started = time.perf_counter()
+    region = search_region_from_record(data, mass, substeps) if region is None else region
+    blocks = list(blocks)
+    converged = {}
+    if method == "nlp":
+        fits = {}
+        for b in blocks:
+            fits[b] = identify_gms_nlp(data, mass, b, rng, NLPSettings(solver=solver), substeps, region=region)
+            converged[b] = fits[b].converged
+            if progress:
+                progress(b, fits[b].cost)
+    else:
+        fits = identify_gms(data, mass, blocks, rng, swarm, substeps, progress, region=region, zoom=zoom,
+                            iteration_progress=iteration_progress)
+        converged = {b: f.converged for b, f in fits.items()}
+        if method == "pso+nlp":
+            polished = {b: polish_gms(data, mass, f, NLPSettings(schedule=POLISH_SCHEDULE, solver=solver), substeps)
+                        for b, f in fits.items()}
+            converged = {b: converged[b] or polished[b].success for b in fits}
+            fits = polished
+    verdicts, diagnostics = {}, {}
+    for b, f in fits.items():
+        verdicts[b], diagnostics[b] = gms_verdict(f.params, f.x, region, mass, data, converged[b], substeps, alpha)
+    validated = [b for b in fits if verdicts[b].success]
+    chosen = min(validated) if validated else chosen_block_count(fits)
+    result = GMSIdentification(method=method, solver=None if method == "pso" else solver, fits=fits, chosen=chosen,
+                               region=region, verdicts=verdicts, diagnostics=diagnostics)
+    fit = fits[chosen]
+    noise_std = float(np.sqrt(fit.cost))
+    if bounds and noise_std > 0:
+        try:
+            result.identifiability = identifiability(fit.params, mass, data.u, data.Ts, noise_std, substeps=substeps)
+        except InputError:
+            result.identifiability = None
+        checks = result.verdict.checks
+        result.crb_valid = bool(result.identifiability is not None and result.identifiability.valid
+                                and checks.get("residuals_white") and checks.get("residuals_independent_of_input"))
+    result.wall_time = time.perf_counter() - started
+    return result
+
+
+def gms_robustness_trial(rng: np.random.Generator, method: str = "pso", blocks=(1, 2, 3, 4), zoom: int = 1,
+                         swarm=None) -> dict:
+    """One draw of issue 11 item 1: an independent record, the identification, a fresh-record validation.
+
+    The machine and both records come from :func:`workbench.testing.gms_reference.draw_case` (an
+    independent hybrid GMS simulator, 5x finer than the estimator); the identification is
+    :func:`identify_gms_record` with the record-derived region; the validation fit is
+    ``100 (1 - ||v - v_model|| / ||v - mean v||)`` of the estimate simulated on the fresh record.
+
+    Returns
+    -------
+    dict
+        ``truth`` and ``estimate`` (name -> value, blocks by decreasing ``k``), ``blocks_true``,
+        ``blocks_chosen``, ``F_C_error`` (relative), ``validation_fit_percent``, ``converged``,
+        ``validated``, ``exit_code`` (0 or 1 as the command), ``warnings`` (the exit reason),
+        ``rms_over_noise``, ``wall_time_s`` and the design notes.
+    """
+    import time
+
+    from identification.residuals import fit_percent
+    from workbench.experiment import ExperimentData
+    from workbench.testing.gms_reference import draw_case
+
+    truth, first, fresh = draw_case(rng)
+    data = ExperimentData(t=first.t, u=first.u, y=first.v, Ts=first.Ts)
+    started = time.perf_counter()
+    result = identify_gms_record(data, truth.mass, blocks, rng, method=method, zoom=zoom, swarm=swarm, bounds=False)
+    wall = time.perf_counter() - started
+    params = result.fit.params
+    model = simulate_gms_mass(params, truth.mass, fresh.u, fresh.Ts).v
+    names = ("C", "F_S", "F_C", "V_S", "sigma_S")
+    return {"truth": {"mass": truth.mass, **dict(zip(names, truth.vector()[:5].tolist())),
+                      "alpha": truth.vector()[5:5 + truth.blocks].tolist(), "k": truth.vector()[5 + truth.blocks:].tolist()},
+            "estimate": dict(zip(params.names(), params.vector().tolist())), "blocks_true": truth.blocks,
+            "blocks_chosen": result.chosen, "n_samples": int(first.u.size), "Ts": first.Ts,
+            "F_C_error": float(params.stribeck.F_C / truth.F_C - 1),
+            "validation_fit_percent": fit_percent(fresh.v, model), "converged": result.verdict.converged,
+            "validated": result.verdict.validated, "exit_code": result.verdict.exit_code,
+            "warnings": list(result.verdict.warnings),
+            "rms_over_noise": result.diagnostics[result.chosen]["rms_over_noise"], "wall_time_s": wall}

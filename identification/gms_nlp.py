@@ -74,7 +74,8 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from identification.gms import GMSFit, search_bounds, swarm_cost, to_params, validate_friction_record
+from identification.gms import (THESIS_LOGS, THESIS_REGION, GMSFit, SearchRegion, swarm_cost,
+                                validate_friction_record)
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
 from workbench.experiment import ExperimentData
@@ -160,12 +161,12 @@ def smooth_gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Fun
                        ["x_next", "y"])
 
 
-def _theta_to_p(n_blocks: int):
+def _theta_to_p(n_blocks: int, logs: tuple = THESIS_LOGS):
     """The PSO's position -> GMS vector map (:func:`identification.gms.to_params` without the sorting)."""
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    p = ca.vertcat(theta[0], theta[1], ca.fmin(theta[2], theta[1]), 10 ** theta[3], theta[4],
-                   weights / ca.sum1(weights), 10 ** log_k)
+    C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    p = ca.vertcat(C, F_S, ca.fmin(F_C, F_S), V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
     return ca.Function("theta_to_p", [theta], [p])
 
 
@@ -417,21 +418,27 @@ class NLPFit:
     starts: list = field(repr=False)
     start_cost: float | None = None
     solver: str = "lm"
+    region: SearchRegion = field(default=THESIS_REGION, repr=False)
+
+    @property
+    def converged(self) -> bool:
+        """The hybrid model confirms the smoothed fit (and a polish lowered its start's cost): :attr:`success`."""
+        return bool(self.success)
 
     def to_json(self) -> dict:
         """Parameters by name, costs, counts and the verdict."""
         return {"blocks": self.blocks, "params": dict(zip(self.params.names(), self.params.vector().tolist())),
                 "cost": self.cost, "smooth_cost": self.smooth_cost, "success": self.success, "message": self.message,
                 "nfev": self.nfev, "njev": self.njev, "screened": self.screened, "wall_time_s": self.wall_time,
-                "start_cost": self.start_cost, "solver": self.solver,
+                "start_cost": self.start_cost, "solver": self.solver, "converged": self.converged,
                 "starts": [{"hybrid_cost": s.hybrid_cost, "smooth_cost": s.smooth_cost, "eps": s.eps,
                             "stage_costs": s.stage_costs, "stage_hybrid_costs": s.stage_hybrid_costs}
                            for s in self.starts]}
 
 
 @lru_cache(maxsize=16)
-def _theta_jacobian(n_blocks: int) -> ca.Function:
-    mapping = _theta_to_p(n_blocks)
+def _theta_jacobian(n_blocks: int, logs: tuple = THESIS_LOGS) -> ca.Function:
+    mapping = _theta_to_p(n_blocks, logs)
     theta = ca.SX.sym("theta", mapping.size1_in(0))
     p = mapping(theta)
     return ca.Function("theta_to_p_jac", [theta], [p, ca.jacobian(p, theta)])
@@ -470,16 +477,17 @@ class _Callback(ca.Callback):
 class _Problem:
     """Residuals of eq. 5.71 for the smoothed model in unit-box coordinates ``z``, with exact Jacobians."""
 
-    def __init__(self, data: ExperimentData, mass: float, n_blocks: int, substeps: int, settings: NLPSettings):
-        self.n_blocks, self.mass, self.settings = n_blocks, mass, settings
+    def __init__(self, data: ExperimentData, mass: float, n_blocks: int, substeps: int, settings: NLPSettings,
+                 region: SearchRegion = THESIS_REGION):
+        self.n_blocks, self.mass, self.settings, self.region = n_blocks, mass, settings, region
         self.u = data.u[None, :]
         self.v = data.y
         self.scale = 1.0 / math.sqrt(data.n_samples)
-        self.lower, self.upper = search_bounds(n_blocks)
+        self.lower, self.upper = region.box(n_blocks)
         self.width = self.upper - self.lower
         self.velocity = smooth_velocity(n_blocks, float(data.Ts), data.n_samples, substeps, False)
         self.sensitivity = smooth_velocity(n_blocks, float(data.Ts), data.n_samples, substeps, True)
-        self.mapping = _theta_jacobian(n_blocks)
+        self.mapping = _theta_jacobian(n_blocks, tuple(region.logs))
         self.weights = slice(5, 5 + n_blocks)
         self.Ts, self.substeps = float(data.Ts), substeps
         self.nfev = self.njev = self.screened = 0
@@ -488,7 +496,8 @@ class _Problem:
     def hybrid_cost(self, theta) -> float:
         """Eq. 5.71 of the hybrid model (the validation of every smoothed fit)."""
         try:
-            v = simulate_gms_mass(to_params(theta, self.n_blocks), self.mass, self.u.ravel(), self.Ts, self.substeps).v
+            v = simulate_gms_mass(self.region.to_params(theta, self.n_blocks), self.mass, self.u.ravel(), self.Ts,
+                                  self.substeps).v
         except InputError:
             return math.inf
         return float(np.mean((v - self.v) ** 2))
@@ -688,14 +697,15 @@ def _fit(problem: _Problem, runs: list, started: float, settings, start_cost=Non
     if start_cost is not None and not best.hybrid_cost < start_cost:
         theta, cost, smooth = np.asarray(start_theta, dtype=float), start_cost, problem.smooth_cost(
             np.asarray(start_theta, dtype=float), best.eps)
-    return NLPFit(blocks=problem.n_blocks, params=to_params(theta, problem.n_blocks), x=theta, cost=cost,
+    return NLPFit(blocks=problem.n_blocks, params=problem.region.to_params(theta, problem.n_blocks), x=theta, cost=cost,
                   smooth_cost=smooth, success=success, message=message, nfev=problem.nfev, njev=problem.njev,
                   screened=problem.screened, wall_time=time.perf_counter() - started, starts=runs,
-                  start_cost=start_cost, solver=settings.solver)
+                  start_cost=start_cost, solver=settings.solver, region=problem.region)
 
 
 def identify_gms_nlp(data: ExperimentData, mass: float, n_blocks: int, rng: np.random.Generator,
-                     settings: NLPSettings | None = None, substeps: int = 10, initial=None, progress=None) -> NLPFit:
+                     settings: NLPSettings | None = None, substeps: int = 10, initial=None, progress=None,
+                     region: SearchRegion | None = None) -> NLPFit:
     """Multi-start NLP identification of GMS friction (eq. 5.71 for the smoothed model, module notes).
 
     Parameters
@@ -717,6 +727,9 @@ def identify_gms_nlp(data: ExperimentData, mass: float, n_blocks: int, rng: np.r
         used instead of ``settings.starts`` random ones.
     progress : callable, optional
         ``progress(start_index, NLPStart)`` after each start.
+    region : SearchRegion, optional
+        The box and coordinates (the thesis' by default, :data:`identification.gms.THESIS_REGION`);
+        the NLP works in its unit cube.
 
     Returns
     -------
@@ -726,11 +739,15 @@ def identify_gms_nlp(data: ExperimentData, mass: float, n_blocks: int, rng: np.r
     mass, n_blocks, settings = _check_problem(data, mass, n_blocks, substeps, settings or NLPSettings())
     if not isinstance(rng, np.random.Generator):
         raise InputError("rng: expected a numpy.random.Generator (seed it from --seed)")
+    region = THESIS_REGION if region is None else region
+    if not isinstance(region, SearchRegion):
+        raise InputError(f"region: expected a SearchRegion, got {type(region).__name__}")
     started = time.perf_counter()
-    problem = _Problem(data, mass, n_blocks, int(substeps), settings)
+    problem = _Problem(data, mass, n_blocks, int(substeps), settings, region)
     if initial is None and settings.screening:
         candidates = problem.lower + rng.random((settings.screening, problem.lower.size)) * problem.width
-        cost = swarm_cost(n_blocks, float(data.Ts), data.n_samples, int(substeps), settings.screening)
+        cost = swarm_cost(n_blocks, float(data.Ts), data.n_samples, int(substeps), settings.screening,
+                          logs=tuple(region.logs))
         scores = evaluate(cost, candidates.T, mass, data.u[None, :], data.y[None, :])[0].ravel()
         problem.screened = settings.screening
         starts = candidates[np.argsort(np.where(np.isfinite(scores), scores, np.inf))[:settings.starts]]
@@ -773,8 +790,8 @@ def polish_gms(data: ExperimentData, mass: float, start: GMSFit, settings: NLPSe
     settings = settings or NLPSettings(schedule=POLISH_SCHEDULE)
     mass, n_blocks, settings = _check_problem(data, mass, start.blocks, substeps, settings)
     started = time.perf_counter()
-    problem = _Problem(data, mass, n_blocks, int(substeps), settings)
-    theta0 = np.asarray(start.swarm.x, dtype=float)
+    problem = _Problem(data, mass, n_blocks, int(substeps), settings, start.region)
+    theta0 = np.asarray(start.x, dtype=float)
     start_cost = problem.hybrid_cost(theta0)
     return _fit(problem, [problem.run(theta0)], started, settings, start_cost=start_cost, start_theta=theta0)
 
