@@ -146,7 +146,7 @@ class SearchRegion:
                 raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(REGION_NAMES)}")
             bounds[name] = check_bound(name, low, high)
             rules[name] = "given by --bounds"
-        return SearchRegion(bounds=bounds, logs=self.logs, unit=self.unit, rules=rules)
+        return SearchRegion(bounds=_static_above_coulomb(bounds, rules), logs=self.logs, unit=self.unit, rules=rules)
 
     def to_json(self) -> dict:
         """Ranges, coordinates and rules by name."""
@@ -154,6 +154,19 @@ class SearchRegion:
         return {name: {"low": float(self.bounds[name][0]), "high": float(self.bounds[name][1]),
                        "unit": REGION_UNITS[name], "log10": bool(logged[name]), "rule": self.rules.get(name, "")}
                 for name in REGION_NAMES}
+
+
+def _static_above_coulomb(bounds: dict, rules: dict) -> dict:
+    """``F_S >= F_C`` (eq. 5.5): an ``F_S`` range reaching below ``F_C``'s is raised to it (else the model's
+    ``F_C = min(F_C, F_S)`` would leave ``F_C``'s range)."""
+    (s_low, s_high), (c_low, _) = bounds["F_S"], bounds["F_C"]
+    if s_low < c_low:
+        if s_high <= c_low:
+            raise InputError(f"--bounds F_S: the static level F_S must reach above the lowest F_C ({c_low:g} N), "
+                             f"got F_S up to {s_high:g} N")
+        bounds = dict(bounds, F_S=(c_low, s_high))
+        rules["F_S"] = (rules.get("F_S", "") + "; lower end raised to F_C's (F_S >= F_C)").lstrip("; ")
+    return bounds
 
 
 def check_bound(name: str, low, high) -> tuple[float, float]:
@@ -239,9 +252,9 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
       below them;
     * ``C`` in ``[F_slide / (10 T), 10 F_slide / Ts]``: a friction lag ``s / C`` between a tenth of a
       sample and ten record lengths;
-    * ``k`` in ``[m (4 pi / T)^2, m (5 substeps / (10 Ts))^2 ... ]`` i.e. a stick oscillation
-      ``sqrt(k / m)`` with at least two periods in the record and at most ``0.5 / h``
-      (``h = Ts / substeps``: the estimator's integration stays accurate);
+    * ``k`` in ``[m (4 pi / T)^2, m (0.5 / h)^2]``, ``h = Ts / substeps``: a stick oscillation
+      ``sqrt(k / m)`` with at least two periods in the record and at most ``0.5 / h`` rad/s (the
+      estimator's symplectic Euler stays accurate, ``h omega <= 0.5``);
     * ``sigma_S`` in ``[0.3, 3]``.
 
     ``C, F_S, F_C, V_S`` and ``k`` are searched as ``log10`` (:data:`RECORD_LOGS`), the swarm in the
@@ -271,7 +284,7 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
              "C": f"lag s/C between Ts/10 and 10 T: F_slide / (10 T) .. 10 F_slide / Ts (T = {duration:.4g} s)",
              "sigma_S": "0.3 .. 3",
              "k": "stick oscillation sqrt(k/m) from two periods per record to 0.5 / h (h = Ts / substeps)"}
-    return SearchRegion(bounds=bounds, logs=RECORD_LOGS, unit=True, rules=rules)
+    return SearchRegion(bounds=_static_above_coulomb(bounds, rules), logs=RECORD_LOGS, unit=True, rules=rules)
 
 
 def to_params(theta, n_blocks: int, logs: tuple = THESIS_LOGS) -> GMSParameters:

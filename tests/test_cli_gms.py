@@ -27,21 +27,76 @@ def record(tmp_path_factory):
     return write_record(tmp_path_factory.mktemp("gms") / "rig.csv", u, v)
 
 
-def test_identify_gms_writes_parameters_and_costs(record, tmp_path, capsys):
+def _without_times(result):
+    result = dict(result)
+    result.pop("wall_time_s")
+    result["fits"] = {b: {k: v for k, v in f.items() if k != "wall_time_s"} for b, f in result["fits"].items()}
+    return result
+
+
+def test_identify_gms_writes_parameters_costs_and_verdict(record, tmp_path, capsys):
     out = tmp_path / "gms.json"
-    assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(out), "--seed", "3"]) == 0
+    code = main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(out), "--seed", "3"])
     result = json.loads(out.read_text())
+    # the exit code follows the verdict: 0 only when converged and validated
+    assert result["success"] == (result["converged"] and result["validated"])
+    assert code == (0 if result["success"] else 1)
+    assert result["validated"] == all(result["checks"].values())
+    assert len(result["warnings"]) >= sum(not passed for passed in result["checks"].values())
     assert result["chosen_blocks"] in (1, 2) and set(result["cost_per_block_count"]) == {"1", "2"}
     chosen = result["fits"][str(result["chosen_blocks"])]
     assert chosen["params"] == result["params"]
     assert sum(v for k, v in result["params"].items() if k.startswith("alpha_")) == pytest.approx(1.0)
     # the swarm improves on its initial best and never reports a cost it did not reach
     history = chosen["cost_per_iteration"]
-    assert history[-1] <= history[0] and result["cost"] == pytest.approx(history[-1])
+    assert np.all(np.diff(history) <= 0) and result["cost"] == pytest.approx(history[-1])
+    # the region comes from the record: it holds the estimate
+    for name in ("C", "F_S", "F_C", "V_S", "sigma_S"):
+        box = result["search_region"][name]
+        assert box["low"] <= result["params"][name] <= box["high"] and box["rule"]
     assert "F_S" in capsys.readouterr().out
     again = tmp_path / "again.json"
-    assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(again), "--seed", "3"]) == 0
-    assert json.loads(again.read_text()) == result  # same seed, same result
+    assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(again), "--seed", "3"]) == code
+    assert _without_times(json.loads(again.read_text())) == _without_times(result)  # same seed, same result
+
+
+@pytest.mark.parametrize("bounds, fragment", [
+    ("F_X=1:2", "unknown parameter 'F_X'"), ("F_C=2:1", "LO must be below HI"), ("F_C=a:2", "expected numbers"),
+    ("F_C=-1:2", "outside the physical range"), ("sigma_S=0.5:20", "outside the physical range"),
+    ("F_C", "expected NAME=LO:HI"), ("k=1:10,k=2:20", "given twice"),
+])
+def test_bad_bounds_exit_2_before_any_work(record, tmp_path, bounds, fragment, capsys):
+    out = tmp_path / "gms.json"
+    assert main(["identify", "gms", "--data", str(record), "--json", str(out), "--bounds", bounds]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "--bounds" in err and not out.exists()
+
+
+def test_bounds_override_the_record_region(record, tmp_path):
+    out = tmp_path / "gms.json"
+    main(["identify", "gms", "--data", str(record), "--blocks", "1", "--json", str(out), "--bounds",
+          "F_C=0.3:0.31,k=2e3:3e3", "--zoom", "0"])
+    result = json.loads(out.read_text())
+    assert result["search_region"]["F_C"]["low"] == 0.3 and result["search_region"]["F_C"]["rule"] == "given by --bounds"
+    assert 0.3 <= result["params"]["F_C"] <= 0.31 and 2e3 <= result["params"]["k_1"] <= 3e3
+    # the true F_C (0.2) is outside: the estimate sits on the edge, which fails validation with a hint
+    assert not result["validated"] and any("--bounds" in w for w in result["warnings"])
+
+
+def test_a_record_too_long_for_the_time_limit_is_refused_before_any_work(record, tmp_path, capsys):
+    out = tmp_path / "gms.json"
+    assert main(["identify", "gms", "--data", str(record), "--json", str(out), "--max-seconds", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "decimate" in err and "would take about" in err and not out.exists()
+
+
+def test_the_estimate_refuses_two_million_rows_by_default():
+    from identification.gms_fisher import estimated_seconds
+
+    # 200 s at 10 kHz, the default block counts and swarm: far beyond the default limit of 900 s
+    assert estimated_seconds(2_000_000, 10, range(1, 7), "pso", 50, 50, 1) > 900
+    # a 2 s record at 1 kHz with 1-4 blocks: seconds
+    assert estimated_seconds(2000, 10, range(1, 5), "pso", 50, 50, 1) < 10
 
 
 @pytest.mark.parametrize("argv, fragment", [
@@ -83,9 +138,13 @@ def test_nlp_methods_report_hybrid_cost_and_cramer_rao_bounds(record, tmp_path, 
     out = tmp_path / f"{method}.json"
     code = main(["identify", "gms", "--data", str(record), "--blocks", "1", "--method", method, "--json", str(out)])
     result = json.loads(out.read_text())
-    assert code == (0 if result["success"] or method == "pso+nlp" else 1)
+    assert code == (0 if result["success"] else 1)
     assert result["method"] == method and set(result["cost_per_block_count"]) == {"1"}
-    assert set(result["crb_std"]) == set(result["params"])
+    assert set(result["identifiability"]["crb_std"]) == set(result["params"])
+    # the bounds are given as valid only when the residuals are white and independent of the input
+    residual_tests = result["checks"]["residuals_white"] and result["checks"]["residuals_independent_of_input"]
+    assert result["crb_std_valid"] <= residual_tests
+    assert (result["crb_std"] is not None) == result["crb_std_valid"]
     assert result["identifiability"]["noise_std"] == pytest.approx(np.sqrt(result["cost"]))
     # the reported cost is the hybrid model's, recomputed here from the file and the parameters
     from workbench.io import load_csv

@@ -1,11 +1,15 @@
 """``workbench identify gms``: GMS friction of a mass (eq. 5.1-5.5) from a ``t, u, v`` record.
 
 ``workbench identify gms --data FILE.csv [--blocks 1-6 | --blocks 4] [--method pso|nlp|pso+nlp]
-[--solver ipopt|lm] [--mass M] [--seed N] [--json OUT]``
+[--solver ipopt|lm] [--mass M] [--bounds NAME=LO:HI,...] [--zoom N] [--max-seconds S] [--seed N] [--json OUT]``
 
 Particle swarm (thesis 5.3), multi-start smoothed NLP with exact derivatives, or the swarm polished by
-the NLP (:mod:`identification.gms`, :mod:`identification.gms_nlp`), each scored on the hybrid model,
-with Cramer-Rao standard deviations at the estimate (:mod:`identification.gms_fisher`).
+the NLP (:mod:`identification.gms`, :mod:`identification.gms_nlp`), each scored on the hybrid model, in
+a search region derived from the record (:func:`identification.gms.search_region_from_record`,
+overridable with ``--bounds``), judged by :func:`identification.gms_fisher.gms_verdict` (exit 0 only
+when converged and validated, 1 otherwise), with Cramer-Rao standard deviations at the estimate, marked
+not valid when the residual tests fail (:mod:`identification.gms_fisher`). A record whose estimated
+run time exceeds ``--max-seconds`` is refused before any work (exit 2) with a hint to decimate.
 """
 
 from __future__ import annotations
@@ -50,17 +54,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "the Gauss-Newton Hessian (default ipopt: the lower costs in benchmarks/bench_gms_nlp.py "
                         "--solvers) or box-projected Levenberg-Marquardt (lm, about 3x faster)")
     parser.add_argument("--mass", type=positive_float("--mass"), default=1.0, help="the mass in kg (default 1)")
+    parser.add_argument("--bounds", help="override search ranges, e.g. F_C=1:50,k=1e3:1e8 (names C, F_S, F_C, V_S, "
+                        "sigma_S, k; physical units; the rest come from the record, see docs/friction-identification.md)")
+    parser.add_argument("--zoom", type=int, default=1, help="--method pso or pso+nlp: further swarms in a box of a "
+                        "fifth of the region around the best so far (default 1; 0 = the thesis' single swarm)")
+    parser.add_argument("--max-seconds", type=positive_float("--max-seconds"), default=900.0,
+                        help="refuse, before any work, a record whose estimated run time exceeds this (default 900)")
     parser.add_argument("--seed", type=seed, default=0, help="seed of the particle swarm and the NLP starts (default 0)")
 
 
 def run(args) -> int:
     """Identify, print the report, write ``--json``; return the exit code."""
+    import math
+    import time
+
     import numpy as np
 
-    from identification.gms import chosen_block_count, identify_gms, validate_friction_record
-    from identification.gms_fisher import identifiability
-    from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, polish_gms
-    from workbench.errors import EXIT_NOT_VALIDATED, InputError
+    from identification.gms import parse_bounds, search_region_from_record, validate_friction_record
+    from identification.gms_fisher import estimated_seconds, identify_gms_record
+    from identification.pso import PSOSettings
+    from workbench.errors import InputError
     from workbench.io import load_csv
     from workbench.outputs import check_output, write_json_atomically
 
@@ -68,40 +81,57 @@ def run(args) -> int:
         check_output(args.json, "--json", [args.data])
     if args.solver is not None and args.method == "pso":
         raise InputError("--solver applies to --method nlp or pso+nlp only (the particle swarm has no NLP solver)")
+    if args.zoom < 0:
+        raise InputError(f"--zoom must be an integer >= 0, got {args.zoom}")
+    overrides = parse_bounds(args.bounds) if args.bounds is not None else {}
     solver = args.solver or "ipopt"
     data = load_csv(args.data, columns=("t", "u", "v"), min_samples=50)
     validate_friction_record(data)
-    blocks = args.blocks
-    mass = args.mass
-    rng = np.random.default_rng(args.seed)
-    report = lambda b, J: print(f"{b} block(s): J {J:.4e} (m/s)^2", file=sys.stderr)  # noqa: E731
-    if args.method == "nlp":
-        fits = {}
-        for b in blocks:
-            fits[b] = identify_gms_nlp(data, mass, b, rng, NLPSettings(solver=solver))
-            report(b, fits[b].cost)
-    else:
-        fits = identify_gms(data, mass, blocks, rng, progress=report)
-        if args.method == "pso+nlp":
-            fits = {b: polish_gms(data, mass, fit, NLPSettings(schedule=POLISH_SCHEDULE, solver=solver))
-                    for b, fit in fits.items()}
-    chosen = chosen_block_count(fits)
-    fit = fits[chosen]
-    noise_std = float(np.sqrt(fit.cost))
-    bounds = identifiability(fit.params, mass, data.u, data.Ts, noise_std) if noise_std > 0 else None
+    blocks, mass, swarm = args.blocks, args.mass, PSOSettings()
+    zoom = 0 if args.method == "nlp" else args.zoom
+    estimate = estimated_seconds(data.n_samples, 10, blocks, args.method, swarm.particles, swarm.iterations, zoom)
+    if estimate > args.max_seconds:
+        fit_in = max(50, int(data.n_samples * args.max_seconds / estimate))
+        raise InputError(f"data: {data.n_samples} samples x block counts {','.join(map(str, blocks))} would take about "
+                         f"{estimate:.0f} s (estimate, over --max-seconds {args.max_seconds:g}); decimate the record to "
+                         f"about {fit_in} samples (every {math.ceil(data.n_samples / fit_in)}th row, if the dynamics "
+                         f"allow), try fewer --blocks, or raise --max-seconds")
+    region = search_region_from_record(data, mass).with_bounds(overrides)
+    started = time.perf_counter()
+    last = [started]
+
+    def iteration(b, stage, r, J):
+        now = time.perf_counter()
+        if now - last[0] > 5.0:
+            last[0] = now
+            print(f"  {b} block(s), swarm {stage + 1}, iteration {r + 1}/{swarm.iterations}: best J {J:.4e} "
+                  f"({now - started:.0f} s of about {estimate:.0f} s)", file=sys.stderr)
+
+    report = lambda b, J: print(f"{b} block(s): J {J:.4e} (m/s)^2 ({time.perf_counter() - started:.0f} s)",  # noqa: E731
+                                file=sys.stderr)
+    result = identify_gms_record(data, mass, blocks, np.random.default_rng(args.seed), method=args.method,
+                                 solver=solver, region=region, swarm=swarm, zoom=zoom, progress=report,
+                                 iteration_progress=iteration)
+    fit, chosen, bounds = result.fit, result.chosen, result.identifiability
     print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; method {args.method}"
           f"{'' if args.method == 'pso' else f' (solver {solver})'}, block counts {', '.join(map(str, blocks))}")
-    for b, f in fits.items():
-        print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2 on the hybrid model"
-              f"{'  <- chosen (smallest within 5 % of the best)' if b == chosen else ''}")
-    validated = getattr(fit, "success", True)
+    print("  search region (from the record" + (", --bounds" if overrides else "") + "): "
+          + ", ".join(f"{n} {lo:.3g}..{hi:.3g}" for n, (lo, hi) in region.bounds.items()))
+    for b, f in result.fits.items():
+        d = result.diagnostics[b]
+        ratio = f"{d['rms_over_noise']:.3g} x noise" if d["rms_over_noise"] is not None else "noise unknown"
+        print(f"  {b} block(s): J = {f.cost:.4e} (m/s)^2 on the hybrid model, RMS residual {ratio}, fit "
+              f"{d['fit_percent']:.2f} %{', validated' if result.verdicts[b].success else ''}"
+              f"{'  <- chosen' if b == chosen else ''}")
     if args.method != "pso":
         print(f"  {fit.message}")
     width = max(map(len, fit.params.names()))
     if bounds is not None:
-        print(f"  Cramer-Rao std at the estimate (noise std {noise_std:.3g} m/s from the residual; smoothed model eps "
-              f"{bounds.eps:g}, {bounds.smoothing_gap:.2g} m/s RMS from the hybrid one"
-              f"{'' if bounds.valid else ', ABOVE half the noise: bounds approximate'}; rank {bounds.rank}/{bounds.dimension}):")
+        validity = ("" if result.crb_valid else ", NOT VALID: the residual tests fail or the smoothed model departs "
+                    "from the hybrid one, so the white-noise model behind them does not hold; for information only")
+        print(f"  Cramer-Rao std at the estimate (noise std {bounds.noise_std:.3g} m/s from the residual; smoothed model "
+              f"eps {bounds.eps:g}, {bounds.smoothing_gap:.2g} m/s RMS from the hybrid one; rank "
+              f"{bounds.rank}/{bounds.dimension}{validity}):")
     for i, (name, value, unit) in enumerate(zip(fit.params.names(), fit.params.vector(), fit.params.units())):
         crb = ""
         if bounds is not None:
@@ -109,19 +139,9 @@ def run(args) -> int:
             crb = (f" +- {std:.3g} ({100 * bounds.relative_std[i]:.2g} %)" if np.isfinite(std)
                    else " +- unidentifiable from this record")
         print(f"  {name:<{width}} = {value:<12.6g} {unit:<4}{crb}")
-    identifiability_json = bounds.to_json() if bounds is not None else None
-    payload = {"method": args.method, "solver": None if args.method == "pso" else solver, "mass": mass,
-               "seed": args.seed, "chosen_blocks": chosen,
-               "params": dict(zip(fit.params.names(), fit.params.vector().tolist())), "cost": fit.cost,
-               "success": bool(validated), "message": getattr(fit, "message", "thesis particle swarm"),
-               "crb_std": identifiability_json["crb_std"] if bounds is not None else None,
-               "identifiability": identifiability_json,
-               "cost_per_block_count": {str(b): f.cost for b, f in fits.items()},
-               "fits": {str(b): f.to_json() for b, f in fits.items()}}
+    print(result.verdict.report())
+    payload = {**result.to_json(), "mass": mass, "seed": args.seed, "estimated_seconds": estimate}
     if args.json is not None:
         write_json_atomically(args.json, payload)
         print(f"wrote {args.json}")
-    if not validated:
-        print("the hybrid simulation contradicts the smoothed NLP fit: not a success", file=sys.stderr)
-        return EXIT_NOT_VALIDATED
-    return 0
+    return result.verdict.exit_code
