@@ -227,12 +227,24 @@ def velocity_noise_std(v) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(20.0))
 
 
-def _slope(v: np.ndarray, Ts: float, half: int = 3) -> np.ndarray:
-    """Local least-squares slope of ``v`` over ``2 half + 1`` samples (edges: one-sided by padding)."""
-    j = np.arange(-half, half + 1)
-    kernel = j / (np.sum(j ** 2) * Ts)
-    padded = np.pad(v, half, mode="edge")
-    return np.convolve(padded, kernel[::-1], mode="valid")
+def sliding_friction_level(u, v, Ts: float, mass: float, threshold: float) -> float:
+    """Median over the slides of their mean friction (N): 0 if there is no slide of 10 samples.
+
+    A slide is a run of samples with ``|v| > threshold`` and one sign; over it, eq. 5.1 integrated
+    gives the mean friction ``(Ts sum u - m (v_end - v_start)) / (Ts L) sgn(v)`` (the velocity's noise
+    enters once, not differentiated).
+    """
+    moving = np.abs(v) > threshold
+    sign = np.sign(v) * moving
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], sign, [0]])) != 0)
+    levels = []
+    for start, stop in zip(edges[:-1], edges[1:]):
+        if sign[start] == 0 or stop - start < 10:
+            continue
+        run = slice(start, stop)
+        impulse = Ts * float(np.sum(u[run][:-1]))
+        levels.append((impulse - mass * (v[stop - 1] - v[start])) / (Ts * (stop - 1 - start)) * sign[start])
+    return float(np.median(levels)) if levels else 0.0
 
 
 def search_region_from_record(data: ExperimentData, mass: float, substeps: int = 10) -> SearchRegion:
@@ -240,21 +252,22 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
 
     Rules (``v_max = max |v|``, ``T`` the record's duration, ``Ts`` its sampling interval):
 
-    * friction level ``F_slide``: the median of ``(u - m dv/dt) sgn(v)`` over the samples that slide
-      (``|v| > max(0.2 v_max, 5 sigma_v)``, ``dv/dt`` a 7-sample least-squares slope, ``sigma_v``
-      from :func:`velocity_noise_std`), the friction force while sliding; if it is not positive, half
-      of ``max |u|``;
-    * ``F_C`` in ``[F_slide / 10, 3 F_slide]`` (sliding friction is at least ``F_C`` in steady sliding;
-      a lag can keep it up to ``F_S`` above);
-    * ``F_S`` in ``[F_slide / 10, max(10 F_slide, 2 max |u|)]`` (the break-away level: the force held while
+    * friction level ``F_slide``: the median over the slides (runs of ``|v| > max(0.2 v_max,
+      5 sigma_v)`` of one sign, ``sigma_v`` from :func:`velocity_noise_std`) of their mean friction
+      (:func:`sliding_friction_level`); if it is not positive, half of ``max |u|``;
+    * ``F_C`` in ``[F_slide / 30, 10 F_slide]`` (sliding friction is about ``F_C`` in steady sliding
+      past ``V_S``; a lag keeps it above, presliding of soft blocks below);
+    * ``F_S`` in ``[F_slide / 30, max(30 F_slide, 2 max |u|)]`` (the break-away level: the force held while
       the mass sticks, at most twice the largest force, a stuck mass overshooting a step by at most 2);
-    * ``V_S`` in ``[v_max / 3000, 2 v_max]``: the Stribeck drop lies within the velocities seen, or
-      below them;
-    * ``C`` in ``[F_slide / (10 T), 10 F_slide / Ts]``: a friction lag ``s / C`` between a tenth of a
-      sample and ten record lengths;
-    * ``k`` in ``[m (4 pi / T)^2, m (0.5 / h)^2]``, ``h = Ts / substeps``: a stick oscillation
-      ``sqrt(k / m)`` with at least two periods in the record and at most ``0.5 / h`` rad/s (the
-      estimator's symplectic Euler stays accurate, ``h omega <= 0.5``);
+    * ``V_S`` in ``[1e-6 v_max, 3 v_max]``: the Stribeck drop lies within the velocities seen, or
+      below them (a record that must travel far to break soft blocks away may be fast beside ``V_S``);
+    * ``C`` in ``[F_slide / (1000 T), 100 F_slide / Ts]``: a friction lag ``s / C`` between a hundredth of a
+      sample and a thousand record lengths;
+    * ``k`` in ``[min(m (4 pi / T)^2, F_slide / (100 X)), m (0.5 / h)^2]``, ``h = Ts / substeps``,
+      ``X = Ts sum |v|`` the record's travel: from the softer of a stick oscillation ``sqrt(k / m)``
+      with two periods in the record and a block that holds a hundredth of the sliding friction over
+      the whole travel, up to a stick oscillation of ``0.5 / h`` rad/s (the estimator's symplectic
+      Euler stays accurate, ``h omega <= 0.5``);
     * ``sigma_S`` in ``[0.3, 3]``.
 
     ``C, F_S, F_C, V_S`` and ``k`` are searched as ``log10`` (:data:`RECORD_LOGS`), the swarm in the
@@ -265,25 +278,26 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
     v, u, Ts = np.asarray(data.y, dtype=float), np.asarray(data.u, dtype=float), float(data.Ts)
     v_max, u_max = float(np.max(np.abs(v))), float(np.max(np.abs(u)))
     duration = Ts * v.size
+    travel = max(Ts * float(np.sum(np.abs(v))), 1e-300)
     noise = velocity_noise_std(v)
-    sliding = np.abs(v) > max(0.2 * v_max, 5 * noise)
-    friction = (u - mass * _slope(v, Ts)) * np.sign(v)
-    level = float(np.median(friction[sliding])) if np.any(sliding) else 0.0
-    level_rule = "median of (u - m dv/dt) sgn(v) while sliding"
+    level = sliding_friction_level(u, v, Ts, mass, max(0.2 * v_max, 5 * noise))
+    level_rule = "median over the slides of the mean friction (integral of u - m dv) / duration"
     if not (level > 0 and math.isfinite(level)):
         level, level_rule = 0.5 * u_max, "half the largest force (no positive sliding friction found)"
     if u_max == 0:
         raise InputError("column u: the force is zero throughout, so the record cannot show friction")
     h = Ts / int(substeps)
-    bounds = {"F_C": (level / 10, 3 * level), "F_S": (level / 10, max(10 * level, 2 * u_max)),
-              "V_S": (v_max / 3000, 2 * v_max), "C": (level / (10 * duration), 10 * level / Ts),
-              "sigma_S": (0.3, 3.0), "k": (mass * (4 * math.pi / duration) ** 2, mass * (0.5 / h) ** 2)}
-    rules = {"F_C": f"F_slide / 10 .. 3 F_slide, F_slide = {level:.4g} N ({level_rule})",
-             "F_S": f"F_slide / 10 .. max(10 F_slide, 2 max|u| = {2 * u_max:.4g} N)",
-             "V_S": f"v_max / 3000 .. 2 v_max, v_max = {v_max:.4g} m/s",
-             "C": f"lag s/C between Ts/10 and 10 T: F_slide / (10 T) .. 10 F_slide / Ts (T = {duration:.4g} s)",
+    bounds = {"F_C": (level / 30, 10 * level), "F_S": (level / 30, max(30 * level, 2 * u_max)),
+              "V_S": (1e-6 * v_max, 3 * v_max), "C": (level / (1000 * duration), 100 * level / Ts),
+              "sigma_S": (0.3, 3.0), "k": (min(mass * (4 * math.pi / duration) ** 2, 0.01 * level / travel),
+                                          mass * (0.5 / h) ** 2)}
+    rules = {"F_C": f"F_slide / 30 .. 10 F_slide, F_slide = {level:.4g} N ({level_rule})",
+             "F_S": f"F_slide / 30 .. max(30 F_slide, 2 max|u| = {2 * u_max:.4g} N)",
+             "V_S": f"1e-6 v_max .. 3 v_max, v_max = {v_max:.4g} m/s",
+             "C": f"lag s/C between Ts/100 and 1000 T: F_slide / (1000 T) .. 100 F_slide / Ts (T = {duration:.4g} s)",
              "sigma_S": "0.3 .. 3",
-             "k": "stick oscillation sqrt(k/m) from two periods per record to 0.5 / h (h = Ts / substeps)"}
+             "k": "from the softer of two stick-oscillation periods per record and a block holding F_slide / 100 over "
+                  f"the record's travel ({travel:.3g} m), to a stick oscillation sqrt(k/m) of 0.5 / h (h = Ts / substeps)"}
     return SearchRegion(bounds=_static_above_coulomb(bounds, rules), logs=RECORD_LOGS, unit=True, rules=rules)
 
 

@@ -182,48 +182,52 @@ def _edge(n: int) -> np.ndarray:
     return 0.5 - 0.5 * np.cos(np.pi * (np.arange(n) + 0.5) / n)
 
 
-def design_experiment(truth: GMSTruth, rng: np.random.Generator, samples: int = 2500, max_samples: int = 8000,
+def design_experiment(truth: GMSTruth, rng: np.random.Generator, samples: int = 2500,
                       relative_noise: float = 0.005) -> Experiment:
     """A stick-slip force for ``truth`` from its time scales, and the sampling that resolves them.
 
-    Rules. Target peak speed ``v_pk = 5 V_S`` (past the Stribeck drop), raised so that a slide lasts
-    at least three friction-lag times ``F_S / C``. ``T = m v_pk / F_C`` is the time friction takes to
-    stop the mass from ``v_pk``. Four cycles of alternating sign (random start), each a push of
-    ``T / 2`` at ``A = max(3 F_C, 1.3 F_S) x U(0.8, 1.2)`` (it breaks away and reaches about ``v_pk``), a
-    coast of ``1.5 T`` at zero force (the mass stops and sticks) and a rest of ``T / 2`` with a
-    half-sine of ``0.4 F_C`` (presliding), with raised-cosine edges over a tenth of the push. ``Ts``
-    is the duration over ``samples``, but at most ``0.25 / omega`` with ``omega = sqrt(sum k / m)`` (the
-    stick oscillation resolved); if that needs more than ``max_samples``, ``v_pk`` is scaled down
-    (and the notes say so). Noise: ``relative_noise`` times the peak speed.
+    Rules. Target peak speed ``v_pk = 5 V_S`` (past the Stribeck drop), raised until a push's stroke
+    ``v_pk T_1 / 2`` is three presliding displacements ``max alpha_i F_S / k_i`` (so that every block
+    breaks away). ``T = m v_pk / F_C`` is the
+    time friction alone takes to stop the mass from ``v_pk``. The sampling interval is
+    ``Ts = min(10.3 T / samples, 0.25 / omega)`` with ``omega = sqrt(sum k / m)`` (the stick oscillation
+    resolved). Four cycles of alternating sign (random start), each ``T_1 = samples Ts / 12`` long
+    per phase: a push at ``A = max(F_C + m v_pk / T_1, 1.3 F_S) x U(0.8, 1.2)`` (it breaks away and
+    reaches about ``v_pk``), a brake at ``-A`` for ``T_1 (A - F_C) / (A + F_C)`` (about to rest; where
+    ``omega`` forces a short ``Ts`` the drive is much larger than friction), then a rest of ``T_1``
+    at zero force with a half-sine of ``0.4 F_C`` (presliding), with raised-cosine edges over a tenth
+    of the push. Noise: ``relative_noise`` times ``v_pk``.
     """
     K = sum(truth.k)
     omega = math.sqrt(K / truth.mass)
-    v_pk = max(5 * truth.V_S, 3 * truth.F_S / truth.C * truth.F_C / truth.mass)
-    notes = []
+    presliding = max(a * truth.F_S / k for a, k in zip(truth.alpha, truth.k))
+    v_pk = 5 * truth.V_S
+    for _ in range(4):  # a push's stroke, about v_pk T_1 / 2, must be three presliding displacements
+        T = truth.mass * v_pk / truth.F_C
+        Ts = min(10.3 * T / samples, 0.25 / omega)
+        T1 = samples * Ts / 12
+        v_pk = max(v_pk, 6 * presliding / T1)
     T = truth.mass * v_pk / truth.F_C
-    total = 10.3 * T
-    Ts = min(total / samples, 0.25 / omega)
-    if total / Ts > max_samples:
-        scale = max_samples / (total / Ts)
-        v_pk, T = v_pk * scale, T * scale
-        notes.append(f"peak speed scaled by {scale:.3g} to fit {max_samples} samples at Ts = {Ts:.3g} s "
-                     f"({v_pk / truth.V_S:.3g} V_S)")
-    push, coast, rest = (max(4, int(round(f * T / Ts))) for f in (0.5, 1.5, 0.5))
-    lead = max(2, int(round(0.3 * T / Ts)))
+    Ts = min(10.3 * T / samples, 0.25 / omega)
+    T1 = samples * Ts / 12
+    push = max(4, int(round(T1 / Ts)))
+    lead = max(2, push // 4)
     ramp = max(2, push // 10)
-    amplitude = max(3 * truth.F_C, 1.3 * truth.F_S)
+    base = max(truth.F_C + truth.mass * v_pk / T1, 1.3 * truth.F_S)
     sign = rng.choice([-1.0, 1.0])
     pieces = [np.zeros(lead)]
+    notes = f"drive {base / truth.F_C:.3g} x F_C, Ts = {Ts:.3g} s ({'stick oscillation' if Ts < 10.3 * T / samples else 'stop time'})"
     for _ in range(4):
-        a = sign * amplitude * rng.uniform(0.8, 1.2)
-        pulse = np.full(push, a)
+        a = base * rng.uniform(0.8, 1.2)
+        brake = max(4, int(round(push * (a - truth.F_C) / (a + truth.F_C))))
+        pulse = np.concatenate([np.full(push, a), np.full(brake, -a)])
         pulse[:ramp] *= _edge(ramp)
         pulse[-ramp:] *= _edge(ramp)[::-1]
-        pieces += [pulse, np.zeros(coast), 0.4 * truth.F_C * rng.uniform(-1, 1) * np.sin(np.pi * np.arange(rest) / rest)]
+        rest = 0.4 * truth.F_C * rng.uniform(-1, 1) * np.sin(np.pi * np.arange(push) / push)
+        pieces += [sign * pulse, rest]
         sign = -sign
     u = np.concatenate(pieces)
-    return Experiment(Ts=float(Ts), u=u, noise_std=float(relative_noise * v_pk), peak_speed=float(v_pk),
-                      notes="; ".join(notes))
+    return Experiment(Ts=float(Ts), u=u, noise_std=float(relative_noise * v_pk), peak_speed=float(v_pk), notes=notes)
 
 
 @dataclass(frozen=True)
