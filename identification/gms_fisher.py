@@ -403,8 +403,13 @@ class GMSIdentification:
         return payload
 
 
+DETERMINED_RELATIVE_STD = 0.025
+"""The friction levels count as determined by the record when the Cramer-Rao relative std of ``F_C`` and
+``F_S`` is at most this (``+-2 sigma`` within 5 %)."""
+
+
 def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converged: bool, substeps: int = 10,
-                alpha: float = 0.01, noise_tolerance: float = NOISE_TOLERANCE):
+                alpha: float = 0.01, noise_tolerance: float = NOISE_TOLERANCE, bounds: Identifiability | None = None):
     """Validation of a GMS fit on its record: residual tests, noise level, search-region edges.
 
     Checks (each failed one is a warning saying what it suggests):
@@ -415,7 +420,10 @@ def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converg
       noise level estimated from the record (:func:`identification.gms.velocity_noise_std`; the check
       is skipped, with a warning, when that estimate is 0);
     * no parameter sits within :data:`identification.gms.EDGE_FRACTION` of its search range's edge
-      (the block weights excepted): otherwise the region is suggested to be widened with ``--bounds``.
+      (the block weights excepted): otherwise the region is suggested to be widened with ``--bounds``;
+    * with Cramer-Rao bounds ``bounds`` at the estimate: ``F_C`` and ``F_S`` are determined by the
+      record (relative std at most :data:`DETERMINED_RELATIVE_STD`); a fit can reach the noise with
+      friction far off when the drive dwarfs it, and that is not a success.
 
     Returns
     -------
@@ -447,6 +455,15 @@ def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converg
     checks["inside_search_region"] = (
         not edges, f"{', '.join(edges)} of the search region: the optimum may lie outside; widen it with "
                    f"--bounds NAME=LO:HI (current ranges in the JSON's search_region)")
+    if bounds is not None:
+        names = list(bounds.names)
+        spread = {n: float(bounds.relative_std[names.index(n)]) for n in ("F_C", "F_S")}
+        loose = [f"{n} +-{100 * r:.2g} %" if math.isfinite(r) else f"{n} unidentifiable" for n, r in spread.items()
+                 if not r <= DETERMINED_RELATIVE_STD]
+        checks["friction_levels_determined"] = (
+            not loose, f"the record does not determine the friction levels (Cramer-Rao {', '.join(loose)}; limit "
+                       f"+-{100 * DETERMINED_RELATIVE_STD:g} %): slides where friction is a larger share of the force, "
+                       f"longer or more of them, or less noise are needed")
     if not converged:
         extra.append("the search did not converge (its best cost was still falling, or the hybrid model contradicts "
                      "the smoothed fit): a longer search may find a better fit")
@@ -547,12 +564,16 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
         checks = result.verdict.checks
         result.crb_valid = bool(result.identifiability is not None and result.identifiability.valid
                                 and checks.get("residuals_white") and checks.get("residuals_independent_of_input"))
+        if result.identifiability is not None:
+            result.verdicts[chosen], result.diagnostics[chosen] = gms_verdict(
+                fit.params, fit.x, region, mass, data, converged[chosen], substeps, alpha,
+                bounds=result.identifiability)
     result.wall_time = time.perf_counter() - started
     return result
 
 
 def gms_robustness_trial(rng: np.random.Generator, method: str = "pso", blocks=(1, 2, 3, 4), zoom: int = 1,
-                         swarm=None) -> dict:
+                         swarm=None, bounds: bool = True) -> dict:
     """One draw of issue 11 item 1: an independent record, the identification, a fresh-record validation.
 
     The machine and both records come from :func:`workbench.testing.gms_reference.draw_case` (an
@@ -577,7 +598,7 @@ def gms_robustness_trial(rng: np.random.Generator, method: str = "pso", blocks=(
     truth, first, fresh = draw_case(rng)
     data = ExperimentData(t=first.t, u=first.u, y=first.v, Ts=first.Ts)
     started = time.perf_counter()
-    result = identify_gms_record(data, truth.mass, blocks, rng, method=method, zoom=zoom, swarm=swarm, bounds=False)
+    result = identify_gms_record(data, truth.mass, blocks, rng, method=method, zoom=zoom, swarm=swarm, bounds=bounds)
     wall = time.perf_counter() - started
     params = result.fit.params
     model = simulate_gms_mass(params, truth.mass, fresh.u, fresh.Ts).v
