@@ -31,8 +31,14 @@ MAX_BLOCKS = 10
 THESIS_LOGS = (False, False, False, True, False)
 """Which of ``C, F_S, F_C, V_S, sigma_S`` the thesis' swarm searches as ``log10`` (only ``V_S``)."""
 
-RECORD_LOGS = (True, True, True, True, False)
-"""The record-derived region searches every parameter that spans decades as ``log10`` (all but ``sigma_S``)."""
+RECORD_LOGS = (True, True, True, True, False, True)
+"""The record-derived region searches every parameter that spans decades as ``log10`` (all but ``sigma_S``),
+and, the sixth flag, the static level as the ratio ``F_S / F_C`` (``theta_1 = log10(F_S / F_C) >= 0``), so that
+every position has ``F_S >= F_C`` without clipping ``F_C`` to ``F_S``."""
+
+
+def _ratio(logs) -> bool:
+    return len(logs) > 5 and bool(logs[5])
 
 
 def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
@@ -49,12 +55,15 @@ def search_bounds(n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 REGION_NAMES = ("C", "F_S", "F_C", "V_S", "sigma_S", "k")
-"""Parameters with a search range; ``--bounds`` takes these names (``k`` bounds every block's stiffness)."""
+"""Parameters with a search range in the thesis' box (``k`` bounds every block's stiffness)."""
 
-REGION_UNITS = {"C": "N/s", "F_S": "N", "F_C": "N", "V_S": "m/s", "sigma_S": "-", "k": "N/m"}
+RATIO_NAMES = ("C", "F_S/F_C", "F_C", "V_S", "sigma_S", "k")
+"""Parameters with a search range in a record-derived region; ``--bounds`` takes these names."""
 
-PHYSICAL_RANGE = {"C": (0.0, math.inf), "F_S": (0.0, math.inf), "F_C": (0.0, math.inf), "V_S": (0.0, math.inf),
-                  "sigma_S": (0.0, 10.0), "k": (0.0, math.inf)}
+REGION_UNITS = {"C": "N/s", "F_S": "N", "F_S/F_C": "-", "F_C": "N", "V_S": "m/s", "sigma_S": "-", "k": "N/m"}
+
+PHYSICAL_RANGE = {"C": (0.0, math.inf), "F_S": (0.0, math.inf), "F_S/F_C": (1.0, math.inf), "F_C": (0.0, math.inf),
+                  "V_S": (0.0, math.inf), "sigma_S": (0.0, 10.0), "k": (0.0, math.inf)}
 """Open lower and closed upper limits a bound must respect (every parameter positive; the Stribeck
 exponent at most 10, beyond which ``s(v)`` is a step)."""
 
@@ -89,16 +98,21 @@ class SearchRegion:
     rules: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
-        missing = [n for n in REGION_NAMES if n not in self.bounds]
+        missing = [n for n in self.names if n not in self.bounds]
         if missing:
             raise InputError(f"bounds: missing range(s) for {', '.join(missing)}")
-        for name in REGION_NAMES:
+        for name in self.names:
             check_bound(name, *self.bounds[name])
+
+    @property
+    def names(self) -> tuple:
+        """The ranged parameters: :data:`RATIO_NAMES` when ``F_S`` is searched as ``F_S / F_C``, else :data:`REGION_NAMES`."""
+        return RATIO_NAMES if _ratio(self.logs) else REGION_NAMES
 
     def box(self, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
         """``(lower, upper)`` of ``[c_C, c_F_S, c_F_C, c_V_S, c_sigma_S, w_1..N, log10 k_1..N]``, ``c = log10`` where logged."""
         lower, upper = [], []
-        for name, logged in zip(REGION_NAMES[:5], self.logs):
+        for name, logged in zip(self.names[:5], self.logs):
             low, high = self.bounds[name]
             lower.append(math.log10(low) if logged else low)
             upper.append(math.log10(high) if logged else high)
@@ -114,7 +128,7 @@ class SearchRegion:
     def theta_of(self, params: GMSParameters) -> np.ndarray:
         """Coordinates of ``params`` (inverse of :meth:`to_params` up to the scale of ``w``, taken as ``alpha``)."""
         st = params.stribeck
-        head = [params.C, st.F_S, st.F_C, st.V_S, st.sigma_S]
+        head = [params.C, st.F_S / st.F_C if _ratio(self.logs) else st.F_S, st.F_C, st.V_S, st.sigma_S]
         head = [math.log10(x) if logged else x for x, logged in zip(head, self.logs)]
         return np.concatenate([head, params.alpha, np.log10(params.k)])
 
@@ -123,7 +137,7 @@ class SearchRegion:
         lower, upper = self.box(n_blocks)
         theta = np.asarray(theta, dtype=float)
         z = (theta - lower) / (upper - lower)
-        names = list(REGION_NAMES[:5]) + [None] * n_blocks + [f"k_{i + 1}" for i in range(n_blocks)]
+        names = list(self.names[:5]) + [None] * n_blocks + [f"k_{i + 1}" for i in range(n_blocks)]
         order = np.argsort(-theta[5 + n_blocks:])  # blocks are reported by decreasing k
         rank = {int(j): i for i, j in enumerate(order)}
         found = []
@@ -132,7 +146,9 @@ class SearchRegion:
                 continue
             if name.startswith("k_"):
                 name = f"k_{rank[j - 5 - n_blocks] + 1}"
-            if z[j] <= EDGE_FRACTION:
+            if name == "F_S/F_C" and self.bounds[name][0] == PHYSICAL_RANGE[name][0]:
+                pass  # F_S = F_C is the physical limit (no Stribeck effect), not a limit of the search
+            elif z[j] <= EDGE_FRACTION:
                 found.append(f"{name} at its lower bound")
             elif z[j] >= 1 - EDGE_FRACTION:
                 found.append(f"{name} at its upper bound")
@@ -142,18 +158,20 @@ class SearchRegion:
         """This region with the ranges in ``overrides`` (``name -> (low, high)``) replaced."""
         bounds, rules = dict(self.bounds), dict(self.rules)
         for name, (low, high) in overrides.items():
-            if name not in REGION_NAMES:
-                raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(REGION_NAMES)}")
+            if name not in self.names:
+                raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(self.names)}")
             bounds[name] = check_bound(name, low, high)
             rules[name] = "given by --bounds"
-        return SearchRegion(bounds=_static_above_coulomb(bounds, rules), logs=self.logs, unit=self.unit, rules=rules)
+        if not _ratio(self.logs):
+            bounds = _static_above_coulomb(bounds, rules)
+        return SearchRegion(bounds=bounds, logs=self.logs, unit=self.unit, rules=rules)
 
     def to_json(self) -> dict:
         """Ranges, coordinates and rules by name."""
-        logged = dict(zip(REGION_NAMES[:5], self.logs), k=True)
+        logged = dict(zip(self.names[:5], self.logs), k=True)
         return {name: {"low": float(self.bounds[name][0]), "high": float(self.bounds[name][1]),
                        "unit": REGION_UNITS[name], "log10": bool(logged[name]), "rule": self.rules.get(name, "")}
-                for name in REGION_NAMES}
+                for name in self.names}
 
 
 def _static_above_coulomb(bounds: dict, rules: dict) -> dict:
@@ -181,7 +199,7 @@ def check_bound(name: str, low, high) -> tuple[float, float]:
     if not low < high:
         raise InputError(f"--bounds {name}: LO must be below HI, got {low!r}:{high!r}")
     floor, ceiling = PHYSICAL_RANGE[name]
-    if not (low > floor and high <= ceiling):
+    if not ((low >= floor if name == "F_S/F_C" else low > floor) and high <= ceiling):
         raise InputError(f"--bounds {name}: outside the physical range ({floor:g}, {ceiling:g}] "
                          f"{REGION_UNITS[name]}, got {low!r}:{high!r}")
     return low, high
@@ -196,8 +214,8 @@ def parse_bounds(text: str) -> dict:
         if not sep or not colon:
             raise InputError(f"--bounds: expected NAME=LO:HI[,NAME=LO:HI...], got {part.strip()!r}")
         name = name.strip()
-        if name not in REGION_NAMES:
-            raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(REGION_NAMES)}")
+        if name not in RATIO_NAMES:
+            raise InputError(f"--bounds: unknown parameter {name!r}; expected one of {', '.join(RATIO_NAMES)}")
         if name in overrides:
             raise InputError(f"--bounds: {name} given twice")
         overrides[name] = check_bound(name, low.strip(), high.strip())
@@ -257,9 +275,9 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
       (:func:`sliding_friction_level`); if it is not positive, half of ``max |u|``;
     * ``F_C`` in ``[F_slide / 30, 10 F_slide]`` (sliding friction is about ``F_C`` in steady sliding
       past ``V_S``; a lag keeps it above, presliding of soft blocks below);
-    * ``F_S`` in ``[F_slide / 30, max(30 F_slide, 2 max |u|)]`` (the break-away level: the force held while
-      the mass sticks, at most twice the largest force, a stuck mass overshooting a step by at most 2);
-    * ``V_S`` in ``[1e-6 v_max, 3 v_max]``: the Stribeck drop lies within the velocities seen, or
+    * ``F_S / F_C`` in ``[1, 10]``, searched as ``log10(F_S / F_C)`` (so ``F_S >= F_C`` everywhere;
+      at 1 the Stribeck effect vanishes, a physical limit that is not reported as an edge);
+    * ``V_S`` in ``[1e-4 v_max, 3 v_max]``: the Stribeck drop lies within the velocities seen, or
       below them (a record that must travel far to break soft blocks away may be fast beside ``V_S``);
     * ``C`` in ``[F_slide / (1000 T), 100 F_slide / Ts]``: a friction lag ``s / C`` between a hundredth of a
       sample and a thousand record lengths;
@@ -270,7 +288,7 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
       Euler stays accurate, ``h omega <= 0.5``);
     * ``sigma_S`` in ``[0.3, 3]``.
 
-    ``C, F_S, F_C, V_S`` and ``k`` are searched as ``log10`` (:data:`RECORD_LOGS`), the swarm in the
+    ``C, F_S / F_C, F_C, V_S`` and ``k`` are searched as ``log10`` (:data:`RECORD_LOGS`), the swarm in the
     unit cube. Every range can be overridden (:meth:`SearchRegion.with_bounds`, ``--bounds``).
     """
     mass = require_positive("mass", mass, "kg")
@@ -287,18 +305,18 @@ def search_region_from_record(data: ExperimentData, mass: float, substeps: int =
     if u_max == 0:
         raise InputError("column u: the force is zero throughout, so the record cannot show friction")
     h = Ts / int(substeps)
-    bounds = {"F_C": (level / 30, 10 * level), "F_S": (level / 30, max(30 * level, 2 * u_max)),
-              "V_S": (1e-6 * v_max, 3 * v_max), "C": (level / (1000 * duration), 100 * level / Ts),
+    bounds = {"F_C": (level / 30, 10 * level), "F_S/F_C": (1.0, 10.0),
+              "V_S": (1e-4 * v_max, 3 * v_max), "C": (level / (1000 * duration), 100 * level / Ts),
               "sigma_S": (0.3, 3.0), "k": (min(mass * (4 * math.pi / duration) ** 2, 0.01 * level / travel),
                                           mass * (0.5 / h) ** 2)}
     rules = {"F_C": f"F_slide / 30 .. 10 F_slide, F_slide = {level:.4g} N ({level_rule})",
-             "F_S": f"F_slide / 30 .. max(30 F_slide, 2 max|u| = {2 * u_max:.4g} N)",
-             "V_S": f"1e-6 v_max .. 3 v_max, v_max = {v_max:.4g} m/s",
+             "F_S/F_C": "1 .. 10 (the static level above the Coulomb level; 1 is no Stribeck effect)",
+             "V_S": f"1e-4 v_max .. 3 v_max, v_max = {v_max:.4g} m/s",
              "C": f"lag s/C between Ts/100 and 1000 T: F_slide / (1000 T) .. 100 F_slide / Ts (T = {duration:.4g} s)",
              "sigma_S": "0.3 .. 3",
              "k": "from the softer of two stick-oscillation periods per record and a block holding F_slide / 100 over "
                   f"the record's travel ({travel:.3g} m), to a stick oscillation sqrt(k/m) of 0.5 / h (h = Ts / substeps)"}
-    return SearchRegion(bounds=_static_above_coulomb(bounds, rules), logs=RECORD_LOGS, unit=True, rules=rules)
+    return SearchRegion(bounds=bounds, logs=RECORD_LOGS, unit=True, rules=rules)
 
 
 def to_params(theta, n_blocks: int, logs: tuple = THESIS_LOGS) -> GMSParameters:
@@ -311,6 +329,8 @@ def to_params(theta, n_blocks: int, logs: tuple = THESIS_LOGS) -> GMSParameters:
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
     order = np.argsort(-log_k)
     C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    if _ratio(logs):
+        F_S = F_C * F_S
     return GMSParameters(C=C, alpha=tuple(weights[order] / weights.sum()), k=tuple(10 ** log_k[order]),
                          stribeck=StribeckParameters(F_S=F_S, F_C=min(F_C, F_S), V_S=V_S, sigma_S=sigma_S))
 
@@ -319,6 +339,8 @@ def _to_p(theta: ca.SX, n_blocks: int, logs: tuple = THESIS_LOGS) -> ca.SX:
     """Swarm position -> GMS vector (``alpha_i = w_i / sum w``, ``F_C <= F_S``, logarithms undone)."""
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
     C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    if _ratio(logs):
+        return ca.vertcat(C, F_C * F_S, F_C, V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
     return ca.vertcat(C, F_S, ca.fmin(F_C, F_S), V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
 
 

@@ -166,6 +166,7 @@ def _theta_to_p(n_blocks: int, logs: tuple = THESIS_LOGS):
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
     weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
     C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
+    F_S = F_C * F_S if len(logs) > 5 and logs[5] else F_S  # F_S / F_C searched (identification.gms.RECORD_LOGS)
     p = ca.vertcat(C, F_S, ca.fmin(F_C, F_S), V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
     return ca.Function("theta_to_p", [theta], [p])
 

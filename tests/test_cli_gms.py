@@ -51,9 +51,11 @@ def test_identify_gms_writes_parameters_costs_and_verdict(record, tmp_path, caps
     history = chosen["cost_per_iteration"]
     assert np.all(np.diff(history) <= 0) and result["cost"] == pytest.approx(history[-1])
     # the region comes from the record: it holds the estimate
-    for name in ("C", "F_S", "F_C", "V_S", "sigma_S"):
+    for name in ("C", "F_C", "V_S", "sigma_S"):
         box = result["search_region"][name]
         assert box["low"] <= result["params"][name] <= box["high"] and box["rule"]
+    ratio = result["params"]["F_S"] / result["params"]["F_C"]
+    assert result["search_region"]["F_S/F_C"]["low"] <= ratio * (1 + 1e-12) and ratio <= result["search_region"]["F_S/F_C"]["high"] * (1 + 1e-12)
     assert "F_S" in capsys.readouterr().out
     again = tmp_path / "again.json"
     assert main(["identify", "gms", "--data", str(record), "--blocks", "1,2", "--json", str(again), "--seed", "3"]) == code
@@ -63,6 +65,7 @@ def test_identify_gms_writes_parameters_costs_and_verdict(record, tmp_path, caps
 @pytest.mark.parametrize("bounds, fragment", [
     ("F_X=1:2", "unknown parameter 'F_X'"), ("F_C=2:1", "LO must be below HI"), ("F_C=a:2", "expected numbers"),
     ("F_C=-1:2", "outside the physical range"), ("sigma_S=0.5:20", "outside the physical range"),
+    ("F_S/F_C=0.5:2", "outside the physical range"), ("F_S=1:2", "unknown parameter 'F_S'"),
     ("F_C", "expected NAME=LO:HI"), ("k=1:10,k=2:20", "given twice"),
 ])
 def test_bad_bounds_exit_2_before_any_work(record, tmp_path, bounds, fragment, capsys):

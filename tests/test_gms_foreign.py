@@ -60,7 +60,7 @@ def test_the_noise_level_and_the_region_come_from_the_record(case):
     truth, rec, _, _ = case
     assert velocity_noise_std(rec.v) == pytest.approx(rec.noise_std, rel=0.1)
     region = search_region_from_record(as_data(rec), truth.mass)
-    for name, value in (("C", truth.C), ("F_S", truth.F_S), ("F_C", truth.F_C), ("V_S", truth.V_S),
+    for name, value in (("C", truth.C), ("F_S/F_C", truth.F_S / truth.F_C), ("F_C", truth.F_C), ("V_S", truth.V_S),
                         ("sigma_S", truth.sigma_S)):
         low, high = region.bounds[name]
         assert low < value < high, name

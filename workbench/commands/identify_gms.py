@@ -54,7 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "the Gauss-Newton Hessian (default ipopt: the lower costs in benchmarks/bench_gms_nlp.py "
                         "--solvers) or box-projected Levenberg-Marquardt (lm, about 3x faster)")
     parser.add_argument("--mass", type=positive_float("--mass"), default=1.0, help="the mass in kg (default 1)")
-    parser.add_argument("--bounds", help="override search ranges, e.g. F_C=1:50,k=1e3:1e8 (names C, F_S, F_C, V_S, "
+    parser.add_argument("--bounds", help="override search ranges, e.g. F_C=1:50,k=1e3:1e8 (names C, F_S/F_C, F_C, V_S, "
                         "sigma_S, k; physical units; the rest come from the record, see docs/friction-identification.md)")
     parser.add_argument("--zoom", type=int, default=1, help="--method pso or pso+nlp: further swarms in a box of a "
                         "fifth of the region around the best so far (default 1; 0 = the thesis' single swarm)")
