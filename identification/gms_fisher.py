@@ -210,6 +210,8 @@ def identifiability(params: GMSParameters, mass: float, u, Ts: float, noise_std:
     values = params.vector()
     if not np.all(np.isfinite(S)):
         raise InputError("sensitivities: the smoothed model's sensitivities are not finite at these parameters")
+    if not np.all(np.isfinite(S * values[None, :])) or not np.isfinite(np.sum((S * values[None, :]) ** 2)):
+        raise InputError("sensitivities: the smoothed model's sensitivities overflow at these parameters")
     std, condition, rank, eigenvalues = cramer_rao(S, values, noise_std, params.n_blocks)
     gap = float(np.sqrt(np.mean((v - hybrid.v) ** 2)))
     return Identifiability(names=params.names(), values=values, std=std, relative_std=std / np.abs(values),
@@ -409,7 +411,7 @@ DETERMINED_RELATIVE_STD = 0.025
 
 
 def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converged: bool, substeps: int = 10,
-                alpha: float = 0.01, noise_tolerance: float = NOISE_TOLERANCE, bounds: Identifiability | None = None):
+                alpha: float = 0.01, noise_tolerance: float = NOISE_TOLERANCE, bounds=None):
     """Validation of a GMS fit on its record: residual tests, noise level, search-region edges.
 
     Checks (each failed one is a warning saying what it suggests):
@@ -421,7 +423,8 @@ def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converg
       is skipped, with a warning, when that estimate is 0);
     * no parameter sits within :data:`identification.gms.EDGE_FRACTION` of its search range's edge
       (the block weights excepted): otherwise the region is suggested to be widened with ``--bounds``;
-    * with Cramer-Rao bounds ``bounds`` at the estimate: ``F_C`` and ``F_S`` are determined by the
+    * with Cramer-Rao bounds ``bounds`` at the estimate (an Identifiability, or ``"failed"`` when they
+      could not be computed, which fails the check): ``F_C`` and ``F_S`` are determined by the
       record (relative std at most :data:`DETERMINED_RELATIVE_STD`); a fit can reach the noise with
       friction far off when the drive dwarfs it, and that is not a success.
 
@@ -455,7 +458,11 @@ def gms_verdict(params: GMSParameters, theta, region, mass: float, data, converg
     checks["inside_search_region"] = (
         not edges, f"{', '.join(edges)} of the search region: the optimum may lie outside; widen it with "
                    f"--bounds NAME=LO:HI (current ranges in the JSON's search_region)")
-    if bounds is not None:
+    if isinstance(bounds, str):
+        checks["friction_levels_determined"] = (
+            False, "the Cramer-Rao bounds could not be computed at the estimate (non-finite sensitivities), so nothing "
+                   "says the record determines the friction levels")
+    elif bounds is not None:
         names = list(bounds.names)
         spread = {n: float(bounds.relative_std[names.index(n)]) for n in ("F_C", "F_S")}
         loose = [f"{n} +-{100 * r:.2g} %" if math.isfinite(r) else f"{n} unidentifiable" for n, r in spread.items()
@@ -559,15 +566,14 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
     if bounds and noise_std > 0:
         try:
             result.identifiability = identifiability(fit.params, mass, data.u, data.Ts, noise_std, substeps=substeps)
-        except InputError:
+        except (InputError, np.linalg.LinAlgError):
             result.identifiability = None
         checks = result.verdict.checks
         result.crb_valid = bool(result.identifiability is not None and result.identifiability.valid
                                 and checks.get("residuals_white") and checks.get("residuals_independent_of_input"))
-        if result.identifiability is not None:
-            result.verdicts[chosen], result.diagnostics[chosen] = gms_verdict(
-                fit.params, fit.x, region, mass, data, converged[chosen], substeps, alpha,
-                bounds=result.identifiability)
+        result.verdicts[chosen], result.diagnostics[chosen] = gms_verdict(
+            fit.params, fit.x, region, mass, data, converged[chosen], substeps, alpha,
+            bounds=result.identifiability if result.identifiability is not None else "failed")
     result.wall_time = time.perf_counter() - started
     return result
 
