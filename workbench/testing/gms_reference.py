@@ -13,8 +13,9 @@ Integration (not the library's scheme): the force is held over each sample; each
 ``substeps`` (default 50, five times finer than the estimator's 10) steps of ``h``, each a Strang
 splitting: a half kick of the mass, the blocks over ``h`` at the mid velocity (a sticking block
 ``F_i += h k_i v``; a slipping block relaxed *exactly* towards ``alpha_i s(v) sgn(v)`` with the rate
-``C / s(v)``, ``F_i <- F* + (F_i - F*) exp(-h C / s)``), the second half kick; mode changes at the end
-of the step. Optional mis-specifications: a viscous term ``F_V v`` added to the friction, or LuGre
+``C / s(v)``, ``F_i <- F* + (F_i - F*) exp(-h C / s)``), the second half kick. A step in which the
+velocity passes through zero while blocks slip is split at the crossing, where they stick; break-away
+is checked at the end of each step. Optional mis-specifications: a viscous term ``F_V v`` added to the friction, or LuGre
 friction (eq. 2.68-2.69, classical RK4) instead of GMS.
 
 :func:`draw_case` draws a machine from the distribution of issue 11 item 1 (log-uniform mass 0.1-100
@@ -79,6 +80,9 @@ def stribeck_level(speed: float, truth: GMSTruth) -> float:
 def simulate_gms(truth: GMSTruth, u, Ts: float, substeps: int = 50, viscous: float = 0.0) -> np.ndarray:
     """Velocity (m/s) at the sample times ``k Ts`` of the GMS mass from rest, force ``u`` held over each sample.
 
+    A step in which the velocity would pass through zero while a block slips is split at the
+    crossing (linear interpolation of the predicted velocity): the slipping blocks stick there (eq. 5.4's
+    end), so a slipping block's target ``alpha_i s sgn v`` never flips sign inside a step.
     ``viscous`` (N s/m) adds ``F_V v`` to the friction: a mis-specified record for a GMS fit.
     """
     u = np.asarray(u, dtype=float).ravel()
@@ -88,35 +92,46 @@ def simulate_gms(truth: GMSTruth, u, Ts: float, substeps: int = 50, viscous: flo
     m, C, n = truth.mass, truth.C, truth.blocks
     alpha, k = list(truth.alpha), list(truth.k)
     F_C, drop, V_S, sigma = truth.F_C, truth.F_S - truth.F_C, truth.V_S, truth.sigma_S
+
+    def level(speed):
+        return F_C + drop * math.exp(-((speed / V_S) ** sigma)) if speed > 0 else F_C + drop
+
+    def advance(v, forces, slipping, force_in, dt):
+        """One Strang step of length ``dt`` with the blocks' modes frozen; returns the new velocity."""
+        half = 0.5 * dt / m
+        v_mid = v + half * (force_in - sum(forces) - viscous * v)
+        s = level(abs(v_mid))
+        sign = 1.0 if v_mid > 0 else (-1.0 if v_mid < 0 else 0.0)
+        decay = math.exp(-dt * C / s)
+        for i in range(n):
+            if slipping[i]:
+                target = alpha[i] * s * sign
+                forces[i] = target + (forces[i] - target) * decay
+            else:
+                forces[i] += dt * k[i] * v_mid
+        return v_mid + half * (force_in - sum(forces) - viscous * v_mid)
+
     forces, slipping = [0.0] * n, [False] * n
     v = 0.0
     out = np.empty(u.size)
-    half = 0.5 * h / m
     for j, force_in in enumerate(u.tolist()):
         out[j] = v
         for _ in range(int(substeps)):
-            total = sum(forces)
-            v_mid = v + half * (force_in - total - viscous * v)
-            speed = abs(v_mid)
-            s = F_C + drop * math.exp(-((speed / V_S) ** sigma)) if speed > 0 else F_C + drop
-            sign = 1.0 if v_mid > 0 else (-1.0 if v_mid < 0 else 0.0)
-            decay = math.exp(-h * C / s)
+            predicted = v + h * (force_in - sum(forces) - viscous * v) / m
+            if any(slipping) and v * predicted < 0.0:
+                fraction = v / (v - predicted)
+                advance(v, forces, slipping, force_in, fraction * h)
+                slipping = [False] * n  # the velocity reached zero: every slipping block sticks
+                v = advance(0.0, forces, slipping, force_in, (1.0 - fraction) * h)
+            else:
+                v_new = advance(v, forces, slipping, force_in, h)
+                if v * v_new <= 0.0:
+                    slipping = [False] * n
+                v = v_new
+            s_new = level(abs(v))
             for i in range(n):
-                if slipping[i]:
-                    target = alpha[i] * s * sign
-                    forces[i] = target + (forces[i] - target) * decay
-                else:
-                    forces[i] += h * k[i] * v_mid
-            v_new = v_mid + half * (force_in - sum(forces) - viscous * v_mid)
-            crossed = v * v_new <= 0.0
-            speed = abs(v_new)
-            s_new = F_C + drop * math.exp(-((speed / V_S) ** sigma)) if speed > 0 else F_C + drop
-            for i in range(n):
-                if slipping[i]:
-                    slipping[i] = not crossed
-                else:
-                    slipping[i] = abs(forces[i]) > alpha[i] * s_new
-            v = v_new
+                if not slipping[i] and abs(forces[i]) > alpha[i] * s_new:
+                    slipping[i] = True
     return out
 
 
