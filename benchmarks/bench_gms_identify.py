@@ -15,7 +15,8 @@ cores.
 draw and the rates: fresh-record fit >= 95 % and ``F_C`` within 5 % (target 90 %), validated, and
 the exit reasons. Draw ``i`` uses ``numpy.random.default_rng([--seed, i])``.
 
-Run: ``python benchmarks/bench_gms_identify.py [--cold-cache] [--draws N] [--method pso|pso+nlp] [--seed S]``.
+Run: ``python benchmarks/bench_gms_identify.py [--cold-cache] [--draws N [--substeps 10]] [--method pso|pso+nlp]
+[--seed S]``.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ def draws(args) -> None:
 
     rows = []
     for i in range(args.draws):
-        row = gms_robustness_trial(np.random.default_rng([args.seed, i]), method=args.method)
+        row = gms_robustness_trial(np.random.default_rng([args.seed, i]), method=args.method, substeps=args.substeps)
         rows.append(row)
         t = row["truth"]
         print(f"  draw {i:2d}: {row['blocks_true']} blocks, m {t['mass']:.3g} kg, F_C {t['F_C']:.3g} N; chosen "
@@ -89,6 +90,7 @@ def main(argv=None) -> int:
     add_cold_cache_option(parser, "identification")
     parser.add_argument("--draws", type=int, default=0, help="also run this many draws of issue 11 item 1")
     parser.add_argument("--method", choices=["pso", "pso+nlp", "nlp"], default="pso")
+    parser.add_argument("--substeps", type=int, default=10, help="--draws: the estimator's substeps per sample")
     args = parse_args(parser, argv)
     folder = use_cold_cache(args, "bench_gms_identify_")
     try:

@@ -579,7 +579,7 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
 
 
 def gms_robustness_trial(rng: np.random.Generator, method: str = "pso", blocks=(1, 2, 3, 4), zoom: int = 1,
-                         swarm=None, bounds: bool = True) -> dict:
+                         swarm=None, bounds: bool = True, substeps: int = 10) -> dict:
     """One draw of issue 11 item 1: an independent record, the identification, a fresh-record validation.
 
     The machine and both records come from :func:`workbench.testing.gms_reference.draw_case` (an
@@ -604,10 +604,11 @@ def gms_robustness_trial(rng: np.random.Generator, method: str = "pso", blocks=(
     truth, first, fresh = draw_case(rng)
     data = ExperimentData(t=first.t, u=first.u, y=first.v, Ts=first.Ts)
     started = time.perf_counter()
-    result = identify_gms_record(data, truth.mass, blocks, rng, method=method, zoom=zoom, swarm=swarm, bounds=bounds)
+    result = identify_gms_record(data, truth.mass, blocks, rng, method=method, zoom=zoom, swarm=swarm, bounds=bounds,
+                                 substeps=substeps)
     wall = time.perf_counter() - started
     params = result.fit.params
-    model = simulate_gms_mass(params, truth.mass, fresh.u, fresh.Ts).v
+    model = simulate_gms_mass(params, truth.mass, fresh.u, fresh.Ts, substeps).v
     names = ("C", "F_S", "F_C", "V_S", "sigma_S")
     return {"truth": {"mass": truth.mass, **dict(zip(names, truth.vector()[:5].tolist())),
                       "alpha": truth.vector()[5:5 + truth.blocks].tolist(), "k": truth.vector()[5 + truth.blocks:].tolist()},

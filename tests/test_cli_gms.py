@@ -104,6 +104,7 @@ def test_the_estimate_refuses_two_million_rows_by_default():
 
 @pytest.mark.parametrize("argv, fragment", [
     (["--blocks", "11"], "--blocks"), (["--blocks", "x"], "--blocks"), (["--mass", "0"], "--mass"),
+    (["--substeps", "0"], "--substeps"), (["--zoom", "-1"], "--zoom"), (["--max-seconds", "0"], "--max-seconds"),
 ])
 def test_bad_arguments_exit_2(record, tmp_path, argv, fragment, capsys):
     out = tmp_path / "gms.json"

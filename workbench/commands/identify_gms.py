@@ -1,7 +1,8 @@
 """``workbench identify gms``: GMS friction of a mass (eq. 5.1-5.5) from a ``t, u, v`` record.
 
 ``workbench identify gms --data FILE.csv [--blocks 1-6 | --blocks 4] [--method pso|nlp|pso+nlp]
-[--solver ipopt|lm] [--mass M] [--bounds NAME=LO:HI,...] [--zoom N] [--max-seconds S] [--seed N] [--json OUT]``
+[--solver ipopt|lm] [--mass M] [--bounds NAME=LO:HI,...] [--zoom N] [--substeps N] [--max-seconds S] [--seed N]
+[--json OUT]``
 
 Particle swarm (thesis 5.3), multi-start smoothed NLP with exact derivatives, or the swarm polished by
 the NLP (:mod:`identification.gms`, :mod:`identification.gms_nlp`), each scored on the hybrid model, in
@@ -41,7 +42,7 @@ def block_counts(text: str) -> tuple[int, ...]:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Flags of ``identify gms``."""
-    from workbench.commands._argtypes import positive_float, seed
+    from workbench.commands._argtypes import positive_float, positive_int, seed
 
     parser.add_argument("--data", type=Path, required=True, help="CSV with columns t (s), u (N), v (m/s)")
     parser.add_argument("--json", type=Path, help="write the estimates as JSON here")
@@ -58,6 +59,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "sigma_S, k; physical units; the rest come from the record, see docs/friction-identification.md)")
     parser.add_argument("--zoom", type=int, default=1, help="--method pso or pso+nlp: further swarms in a box of a "
                         "fifth of the region around the best so far (default 1; 0 = the thesis' single swarm)")
+    parser.add_argument("--substeps", type=positive_int("--substeps"), default=10,
+                        help="integration steps per sample of the estimator's model (default 10, the thesis' "
+                             "h = Ts / 10; more for records whose dynamics are fast beside Ts, at proportional cost)")
     parser.add_argument("--max-seconds", type=positive_float("--max-seconds"), default=900.0,
                         help="refuse, before any work, a record whose estimated run time exceeds this (default 900)")
     parser.add_argument("--seed", type=seed, default=0, help="seed of the particle swarm and the NLP starts (default 0)")
@@ -89,14 +93,14 @@ def run(args) -> int:
     validate_friction_record(data)
     blocks, mass, swarm = args.blocks, args.mass, PSOSettings()
     zoom = 0 if args.method == "nlp" else args.zoom
-    estimate = estimated_seconds(data.n_samples, 10, blocks, args.method, swarm.particles, swarm.iterations, zoom)
+    estimate = estimated_seconds(data.n_samples, args.substeps, blocks, args.method, swarm.particles, swarm.iterations, zoom)
     if estimate > args.max_seconds:
         fit_in = max(50, int(data.n_samples * args.max_seconds / estimate))
         raise InputError(f"data: {data.n_samples} samples x block counts {','.join(map(str, blocks))} would take about "
                          f"{estimate:.0f} s (estimate, over --max-seconds {args.max_seconds:g}); decimate the record to "
                          f"about {fit_in} samples (every {math.ceil(data.n_samples / fit_in)}th row, if the dynamics "
                          f"allow), try fewer --blocks, or raise --max-seconds")
-    region = search_region_from_record(data, mass).with_bounds(overrides)
+    region = search_region_from_record(data, mass, args.substeps).with_bounds(overrides)
     started = time.perf_counter()
     last = [started]
 
@@ -110,7 +114,8 @@ def run(args) -> int:
     report = lambda b, J: print(f"{b} block(s): J {J:.4e} (m/s)^2 ({time.perf_counter() - started:.0f} s)",  # noqa: E731
                                 file=sys.stderr)
     result = identify_gms_record(data, mass, blocks, np.random.default_rng(args.seed), method=args.method,
-                                 solver=solver, region=region, swarm=swarm, zoom=zoom, progress=report,
+                                 solver=solver, region=region, swarm=swarm, zoom=zoom, substeps=args.substeps,
+                                 progress=report,
                                  iteration_progress=iteration)
     fit, chosen, bounds = result.fit, result.chosen, result.identifiability
     print(f"{args.data}: {data.n_samples} samples, Ts = {data.Ts:.6g} s, mass {mass:g} kg; method {args.method}"
