@@ -130,3 +130,23 @@ def test_robustness_trial_reports_every_outcome_and_is_seeded():
     assert one["exit_code"] == (0 if one["converged"] and one["validated"] else 1)
     assert one["exit_code"] == 0 or one["warnings"]
     assert one["F_C_error"] == pytest.approx(one["estimate"]["F_C"] / one["truth"]["F_C"] - 1)
+
+
+def test_the_thesis_box_is_kept_exactly_and_record_coordinates_round_trip(case):
+    from identification.gms import THESIS_REGION, search_bounds
+
+    for blocks in (1, 4):
+        for mine, thesis in zip(THESIS_REGION.box(blocks), search_bounds(blocks)):
+            np.testing.assert_array_equal(mine, thesis)
+    truth, rec, _, _ = case
+    region = search_region_from_record(as_data(rec), truth.mass)
+    params = library_params(truth)
+    back = region.to_params(region.theta_of(params), truth.blocks)
+    order = np.argsort(-np.asarray(truth.k))
+    expected = np.concatenate([params.vector()[:5], np.asarray(truth.alpha)[order], np.asarray(truth.k)[order]])
+    np.testing.assert_allclose(back.vector(), expected, rtol=1e-12)
+    # every position of the unit cube is a valid model with F_S >= F_C
+    lower, upper = region.box(3)
+    for z in np.random.default_rng(0).random((50, lower.size)):
+        model = region.to_params(lower + z * (upper - lower), 3)
+        assert model.stribeck.F_S >= model.stribeck.F_C and abs(sum(model.alpha) - 1) < 1e-12
