@@ -5,7 +5,8 @@ Every identifier is run on seeded draws of records from independent simulators
 integrated finer, at magnitudes far from the thesis'), once on well-specified records and once on
 mis-specified ones. Per identifier and record kind the study reports
 
-* the success rate: on well-specified records, every parameter within 5 % of the truth; on
+* the success rate: on well-specified records, every parameter within 5 % of the truth (GMS: ``F_C``
+  within 5 % and the fit on a fresh record at least 95 %, issue 11 item 1); on
   mis-specified ones, the verdict "not validated" (the identifier said the model does not fit);
 * the median and worst relative parameter error (the largest over the parameters of a draw; for the
   Stribeck polynomial, whose coefficients can be near zero, the largest deviation of the fitted curve over
@@ -55,6 +56,9 @@ class Case:
         Draws of a full run.
     quick_draws : int
         Draws with ``--quick``.
+    acceptance : str
+        What a success is on a well-specified record (a trial's ``acceptable``, else every
+        ``relative_error`` within 5 %).
     """
 
     identifier: str
@@ -63,6 +67,7 @@ class Case:
     trial: Callable[[np.random.Generator], dict]
     draws: int
     quick_draws: int
+    acceptance: str = "every parameter within 5 %"
 
 
 def wilson_interval(successes: int, n: int, z: float = NormalDist().inv_cdf(0.975)) -> tuple[float, float]:
@@ -152,6 +157,37 @@ def _torsional(case: str):
     return trial
 
 
+def gms_trial(rng: np.random.Generator) -> dict:
+    """Issue 11 item 1: a machine drawn log-uniformly over 0.1-100 kg, ``F_C`` 0.01-100 N, ... (1-4 blocks) by the
+    independent GMS simulator, identified by ``identify gms``'s pipeline (record-derived region, swarm, 1-4
+    blocks); acceptable when ``F_C`` is within 5 % and the fit on a fresh record at least 95 %."""
+    from identification.gms_fisher import gms_robustness_trial
+
+    out = gms_robustness_trial(rng)
+    out["relative_error"] = {"F_C": out["F_C_error"]}
+    out["acceptable"] = bool(abs(out["F_C_error"]) <= 0.05 and out["validation_fit_percent"] >= 95.0)
+    return out
+
+
+def gms_lugre_trial(rng: np.random.Generator) -> dict:
+    """A mis-specified record: LuGre friction (bristle stiffness from the drawn machine's presliding, damping
+    ratio 0.5) on a mass drawn as for :func:`gms_trial`, fitted by GMS with 1-2 blocks."""
+    from identification.gms_fisher import identify_gms_record
+    from workbench.experiment import ExperimentData
+    from workbench.testing.gms_reference import design_experiment, draw_truth, record
+
+    truth = draw_truth(rng)
+    experiment = design_experiment(truth, rng)
+    sigma_0 = float(np.sum(np.asarray(truth.alpha) * np.asarray(truth.k)))
+    lugre = {"sigma_0": sigma_0, "sigma_1": 2 * 0.5 * math.sqrt(sigma_0 * truth.mass), "F_S": truth.F_S,
+             "F_C": truth.F_C, "V_S": truth.V_S, "sigma_S": truth.sigma_S}
+    rec = record(truth, experiment, rng, lugre=lugre)
+    data = ExperimentData(t=rec.t, u=rec.u, y=rec.v, Ts=rec.Ts)
+    result = identify_gms_record(data, truth.mass, (1, 2), rng)
+    return {"converged": result.verdict.converged, "validated": result.verdict.validated,
+            "warnings": list(result.verdict.warnings)}
+
+
 def _cases() -> list[Case]:
     from studies.mr_robustness import bouc_wen_trial, mr_robustness_trial
 
@@ -169,21 +205,26 @@ def _cases() -> list[Case]:
         Case("MR damper (batch LS)", "LuGre-type damper, continuous time", True,
              mr_robustness_trial, 50, 4),
         Case("MR damper (batch LS)", "Bouc-Wen damper, continuous time", False, bouc_wen_trial, 20, 2),
+        Case("GMS friction (identify gms, PSO)", "hybrid GMS mass, 0.1-100 kg, 1-4 blocks", True, gms_trial, 20, 1,
+             "F_C within 5 % and fresh-record fit >= 95 %"),
+        Case("GMS friction (identify gms, PSO)", "LuGre friction", False, gms_lugre_trial, 10, 1),
     ]
     return cases
 
 
 def _summary(case: Case, trials: list[dict]) -> dict:
     summary = {"identifier": case.identifier, "record": case.record, "well_specified": case.well_specified,
+               "acceptance": case.acceptance,
                "draws": len(trials), "not_validated": rate(not t["validated"] for t in trials),
                "converged": rate(t["converged"] for t in trials),
                "seconds_per_draw": float(np.mean([t["seconds"] for t in trials]))}
     if case.well_specified:
         worst = np.array([max(abs(e) for e in t["relative_error"].values()) for t in trials])
-        summary["within_5_percent"] = rate(worst <= 0.05)
+        summary["within_5_percent"] = rate(t["acceptable"] for t in trials)
         summary["median_error"] = float(np.median(worst))
         summary["worst_error"] = float(np.max(worst))
-        summary["coverage_2sigma"] = rate(c for t in trials for c in t["covered"].values())
+        covered = [c for t in trials for c in (t.get("covered") or {}).values()]
+        summary["coverage_2sigma"] = rate(covered) if covered else None
         summary["success"] = summary["within_5_percent"]
     else:
         summary["success"] = summary["not_validated"]
@@ -220,8 +261,11 @@ def run(context) -> dict:
         summary = _summary(case, trials)
         summaries.append(summary)
         key = f"{case.identifier} / {case.record}"
+        for t in trials:
+            if case.well_specified and "acceptable" not in t:
+                t["acceptable"] = bool(max(abs(e) for e in t["relative_error"].values()) <= 0.05)
         outcomes[key] = [{k: v for k, v in t.items() if k in ("validated", "converged", "relative_error", "covered",
-                                                               "warnings", "seconds")} for t in trials]
+                                                               "acceptable", "warnings", "seconds")} for t in trials]
         worst = [max(abs(e) for e in t["relative_error"].values()) if case.well_specified else math.nan
                  for t in trials]
         rec.log_series(f"robustness/case_{index}/worst_relative_error", np.arange(draws), np.array(worst),
@@ -238,15 +282,17 @@ def run(context) -> dict:
             s["record"], "yes" if s["well_specified"] else "no", s["draws"], _percent(s["success"]),
             f"{100 * s['median_error']:.2g} %" if s["well_specified"] else "-",
             f"{100 * s['worst_error']:.2g} %" if s["well_specified"] else "-",
-            _percent(s["coverage_2sigma"]) if s["well_specified"] else "-",
+            _percent(s["coverage_2sigma"]) if s["well_specified"] and s["coverage_2sigma"] else "-",
             _percent(s["not_validated"]), f"{s['seconds_per_draw']:.2f}"]
     checks = []
     for s in summaries:
         label = f"{s['identifier']} on {s['record']}"
         if s["well_specified"]:
-            checks.append(_rate_check(f"{label}: every parameter within 5 % (share of draws)", s["within_5_percent"],
+            checks.append(_rate_check(f"{label}: {s['acceptance']} (share of draws)", s["within_5_percent"],
                                       0.9, 1.0, context.quick))
-            checks.append(_rate_check(f"{label}: +-2 sigma coverage", s["coverage_2sigma"], 0.90, 0.98, context.quick))
+            if s["coverage_2sigma"] is not None:
+                checks.append(_rate_check(f"{label}: +-2 sigma coverage", s["coverage_2sigma"], 0.90, 0.98,
+                                          context.quick))
             checks.append(_rate_check(f"{label}: false-alarm rate of 'validated'", s["not_validated"], 0.0, 0.1,
                                       context.quick))
         else:
@@ -254,8 +300,8 @@ def run(context) -> dict:
                                       context.quick))
     findings = [f"{s['identifier']} on {s['record']}: success {_percent(s['success'])} of {s['draws']} draws"
                 + (f"; worst parameter error median {100 * s['median_error']:.2g} %, max {100 * s['worst_error']:.2g} %; "
-                   f"+-2 sigma coverage {_percent(s['coverage_2sigma'])}; false alarms {_percent(s['not_validated'])}"
-                   if s["well_specified"] else "")
+                   + (f"+-2 sigma coverage {_percent(s['coverage_2sigma'])}; " if s["coverage_2sigma"] else "")
+                   + f"not validated {_percent(s['not_validated'])}" if s["well_specified"] else "")
                 for s in summaries]
     _figure(context, summaries)
     return {"tables": {}, "settings": {"cases": [{"identifier": c.identifier, "record": c.record,
@@ -280,9 +326,11 @@ def _figure(context, summaries: list[dict]) -> None:
     def bars(ax, rows, metrics):
         y = np.arange(len(rows))
         height = 0.8 / len(metrics)
+        none = {"rate": np.nan, "low": np.nan, "high": np.nan}  # a metric a case does not have (no std: no coverage)
         for i, (key, colour, name) in enumerate(metrics):
-            values = np.array([r[key]["rate"] for r in rows])
-            errors = np.clip([[r[key]["rate"] - r[key]["low"], r[key]["high"] - r[key]["rate"]] for r in rows], 0, 1).T
+            entries = [r[key] or none for r in rows]
+            values = np.array([e["rate"] for e in entries])
+            errors = np.nan_to_num(np.clip([[e["rate"] - e["low"], e["high"] - e["rate"]] for e in entries], 0, 1).T)
             ax.barh(y + (i - (len(metrics) - 1) / 2) * height, values, height=height * 0.95, xerr=errors,
                     color=colour, alpha=0.85, label=name, capsize=2)
         ax.set_yticks(y, [f"{r['identifier']}\n{r['record']}" for r in rows], fontsize=7)

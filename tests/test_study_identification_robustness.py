@@ -66,14 +66,19 @@ def test_quick_run_writes_its_table_figure_and_recording(quick_result):
     assert {"result.json", "table.md", "robustness_rates.png", "recording.rrd"} <= {p.name for p in folder.iterdir()}
     assert "Wilson" in (folder / "table.md").read_text()
     identifiers = {s["identifier"].split(" (")[0] for s in result["extra"]["summaries"]}
-    assert {"Torsional PEM", "Stribeck polynomial", "MR damper"} <= identifiers
+    assert {"Torsional PEM", "Stribeck polynomial", "MR damper", "GMS friction"} <= identifiers
 
 
 def test_quick_run_representative_draws(quick_result):
-    """Every mis-specified draw is detected, every well-specified one is within 5 %."""
+    """Every mis-specified draw is detected; a validated draw is always an acceptable one (no false success);
+    the linear-in-structure identifiers (torsional, Stribeck, MR damper) succeed on every quick draw."""
     _, result = quick_result
     for summary in result["extra"]["summaries"]:
-        if summary["well_specified"]:
+        if summary["well_specified"] and not summary["identifier"].startswith("GMS"):
             assert summary["within_5_percent"]["rate"] == 1.0, summary
-        else:
+        if not summary["well_specified"]:
             assert summary["not_validated"]["rate"] == 1.0, summary
+    for key, draws in result["extra"]["draws"].items():
+        for draw in draws:
+            if draw["validated"] and "acceptable" in draw:
+                assert draw["acceptable"], (key, draw)
