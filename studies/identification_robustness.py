@@ -258,12 +258,12 @@ def run(context) -> dict:
             outcome = case.trial(np.random.default_rng(draw_seed))
             outcome["seconds"] = time.perf_counter() - start
             trials.append(outcome)
-        summary = _summary(case, trials)
-        summaries.append(summary)
-        key = f"{case.identifier} / {case.record}"
         for t in trials:
             if case.well_specified and "acceptable" not in t:
                 t["acceptable"] = bool(max(abs(e) for e in t["relative_error"].values()) <= 0.05)
+        summary = _summary(case, trials)
+        summaries.append(summary)
+        key = f"{case.identifier} / {case.record}"
         outcomes[key] = [{k: v for k, v in t.items() if k in ("validated", "converged", "relative_error", "covered",
                                                                "acceptable", "warnings", "seconds")} for t in trials]
         worst = [max(abs(e) for e in t["relative_error"].values()) if case.well_specified else math.nan
