@@ -145,8 +145,8 @@ REGISTRY: dict[str, StudyInfo] = {
             title="Identification robustness (beyond the thesis): torsional PEM, Stribeck LS, MR damper and GMS on "
                   "records of independent simulators, well-specified and mis-specified",
             regenerates=("beyond the thesis: success rates, +-2 sigma coverage, false alarms and detections",),
-            runtime_full="~10 min",
-            runtime_quick="~1 min",
+            runtime_full="~12 min (410 draws; GMS ~25 s a draw)",
+            runtime_quick="~20 s",
             module="studies.identification_robustness",
         ),
     )

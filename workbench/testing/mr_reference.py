@@ -106,8 +106,9 @@ def _integrate(rhs, motion: Motion, t: np.ndarray, h: float, rtol: float) -> np.
     for start, stop in zip(edges[:-1], edges[1:]):
         inside = (t >= start) & (t < stop) if stop < t[-1] else (t >= start)
         times = np.concatenate([[start], t[inside], [stop]])
-        solution = solve_ivp(rhs, (start, stop), [state], method="DOP853", t_eval=np.unique(times), rtol=rtol,
-                             atol=1e-16, dense_output=True)
+        with np.errstate(over="ignore", invalid="ignore"):  # trial steps the solver rejects may overflow
+            solution = solve_ivp(rhs, (start, stop), [state], method="DOP853", t_eval=np.unique(times), rtol=rtol,
+                                 atol=1e-16, dense_output=True)
         if not solution.success:
             raise RuntimeError(f"reference damper: solve_ivp failed ({solution.message})")
         z[inside] = solution.sol(t[inside])[0]
