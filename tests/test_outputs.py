@@ -121,3 +121,42 @@ def test_block_ranges_never_build_huge_lists(low, high):
         assert not (1 <= low <= high <= 10)
     else:
         assert counts == tuple(range(low, high + 1))
+
+
+def _argument_parsers():
+    """Every parser of a command-line value: (callable, the flag its errors must name)."""
+    import numpy as np
+
+    from identification.gms import parse_bounds
+    from identification.two_mass import parse_initial
+    from studies.ift_settings import THESIS_INITIAL_RHO
+    from workbench.commands import identify_stribeck, simulate_friction, tune_ift
+    from workbench.commands._argtypes import finite_float, nonnegative_float
+
+    return [
+        (seed, "--seed"), (positive_int("--iterations"), "--iterations"), (positive_float("--mass"), "--mass"),
+        (nonnegative_float("--noise"), "--noise"), (finite_float("--kp"), "--kp"), (block_counts, "--blocks"),
+        (identify_stribeck._order, "--order"), (identify_stribeck._velocity_range, "--range"),
+        (simulate_friction._order, "--order"), (simulate_friction._numbers("--initial-beta"), "--initial-beta"),
+        (simulate_friction._gains, "--gain"), (parse_bounds, "--bounds"), (parse_initial, "--initial"),
+        (lambda text: tune_ift._initial_rho(text, np.array(THESIS_INITIAL_RHO["1:1"])), "--initial"),
+    ]
+
+
+values = st.one_of(st.text(max_size=24), st.sampled_from(["nan", "inf", "-inf", "1e308", "-0", "0", "1e-320", "",
+                                                           "1-3", "2,4", "0:1", "1:0", "a=b", "x=1:2"]))
+assignments = st.lists(st.tuples(st.sampled_from(["J1", "C1", "KP", "KI", "F_C", "k", "V_S", "kappa", "bogus", ""]),
+                                 st.sampled_from(["=", ":", "==", ""]), values), max_size=4).map(
+    lambda items: ",".join(f"{name}{sep}{value}" for name, sep, value in items))
+
+
+@settings(max_examples=150, deadline=None)
+@given(text=st.one_of(values, assignments))
+def test_every_argument_parser_returns_or_names_its_flag(text):
+    """Any text: a value, or ArgumentTypeError / InputError whose one line names the flag; nothing else."""
+    for parse, flag in _argument_parsers():
+        try:
+            parse(text)
+        except (argparse.ArgumentTypeError, InputError) as error:
+            message = str(error)
+            assert flag in message and "\n" not in message, (flag, text, message)
