@@ -265,6 +265,146 @@ def sliding_friction_level(u, v, Ts: float, mass: float, threshold: float) -> fl
     return float(np.median(levels)) if levels else 0.0
 
 
+STAGED_PARTS = 6
+"""Windows per slide in :func:`staged_stribeck` (a slide's start, acceleration, top speed and braking apart)."""
+
+SEED_FRACTION = 0.2
+"""Share of the first swarm's particles started at the staged Stribeck levels (:func:`identify_gms`)."""
+
+
+@dataclass(frozen=True)
+class StagedLevels:
+    """The Stribeck levels (eq. 5.5) fitted to the slides of a record, before any block dynamics.
+
+    Attributes
+    ----------
+    stribeck : StribeckParameters
+        ``F_S, F_C, V_S, sigma_S`` of the weighted least-squares fit.
+    relative_std : dict
+        Name -> relative standard deviation from the fit's Gauss-Newton covariance (``inf`` if singular).
+    chi2_per_window : float
+        Weighted residual sum of squares per window; about 1 when the quasi-static model
+        ``F = s(|v|)`` holds over the slides, larger where the blocks' lag or presliding shows.
+    windows : int
+        Number of windows fitted.
+    consistent : bool
+        The chi-square test of the weighted residuals passes at ``alpha`` (the quasi-static model is not
+        contradicted by the record).
+    """
+
+    stribeck: StribeckParameters
+    relative_std: dict
+    chi2_per_window: float
+    windows: int
+    consistent: bool
+
+    def to_json(self) -> dict:
+        st = self.stribeck
+        return {"F_S": st.F_S, "F_C": st.F_C, "V_S": st.V_S, "sigma_S": st.sigma_S,
+                "relative_std": {n: (s if math.isfinite(s) else None) for n, s in self.relative_std.items()},
+                "chi2_per_window": self.chi2_per_window, "windows": self.windows, "consistent": self.consistent}
+
+
+def slide_windows(u, v, Ts: float, mass: float, threshold: float, parts: int = STAGED_PARTS, min_samples: int = 12):
+    """Mean friction over windows of the slides (eq. 5.1 integrated), with the velocities inside.
+
+    A slide is a run of ``|v| > threshold`` of one sign, at least ``min_samples`` long, cut into
+    ``parts`` windows ``[k0, k1]``. Over a window, eq. 5.1 with the force held over each sample gives
+    the mean friction ``y = (Ts sum_{k0 <= k < k1} u_k - m (v_k1 - v_k0)) sgn(v) / (Ts (k1 - k0))``;
+    the measurement noise enters only through the two end velocities.
+
+    Returns
+    -------
+    list of (y, speeds, weights, scale)
+        ``speeds = |v_k0..k1|`` with trapezoidal ``weights`` (the window's mean of ``s(|v|)`` is
+        ``weights @ s(speeds)``), and ``scale = m sqrt(2) / (Ts (k1 - k0))`` (``y``'s noise std per unit
+        velocity noise).
+    """
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    sign = np.sign(v) * (np.abs(v) > threshold)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], sign, [0]])) != 0)
+    rows = []
+    for start, stop in zip(edges[:-1], edges[1:]):
+        if sign[start] == 0 or stop - start < min_samples:
+            continue
+        cuts = np.unique(np.linspace(start, stop - 1, parts + 1).round().astype(int))
+        for k0, k1 in zip(cuts[:-1], cuts[1:]):
+            if k1 - k0 < 2:
+                continue
+            y = (Ts * float(np.sum(u[k0:k1])) - mass * (v[k1] - v[k0])) * sign[start] / (Ts * (k1 - k0))
+            weights = np.ones(k1 - k0 + 1)
+            weights[[0, -1]] = 0.5
+            rows.append((y, np.abs(v[k0:k1 + 1]), weights / weights.sum(), mass * math.sqrt(2.0) / (Ts * (k1 - k0))))
+    return rows
+
+
+def staged_stribeck(data: ExperimentData, mass: float, alpha: float = 0.01) -> StagedLevels | None:
+    """Stage 1 of a staged identification: the Stribeck curve (eq. 5.5) from the slides of the record.
+
+    While the mass slides with every block slipping and the lag ``s / C`` short, the friction is the
+    Stribeck level ``s(|v|)`` (eq. 5.2-5.4 at steady slip), so the window means of
+    :func:`slide_windows` (threshold ``max(0.02 v_max, 5 sigma_v)``, ``sigma_v`` from
+    :func:`velocity_noise_std`) give ``F_S, F_C, V_S, sigma_S`` by weighted least squares (weights the
+    inverse noise std of each window's mean), in ``log F_C, log(F_S / F_C) >= 0, log V_S`` and
+    ``sigma_S`` within the ranges of :func:`search_region_from_record`, solved by IPOPT with CasADi's
+    exact derivatives from six starts. Used to seed the swarm (:func:`identify_gms`), never as the result.
+
+    Returns
+    -------
+    StagedLevels or None
+        None when the record has fewer than 8 windows or no positive mean friction.
+    """
+    mass = require_positive("mass", mass, "kg")
+    v, u, Ts = np.asarray(data.y, dtype=float), np.asarray(data.u, dtype=float), float(data.Ts)
+    v_max = float(np.max(np.abs(v)))
+    sigma = velocity_noise_std(v)
+    if not (v_max > 0 and sigma > 0):
+        return None
+    rows = slide_windows(u, v, Ts, mass, max(0.02 * v_max, 5 * sigma))
+    level = float(np.median([r[0] for r in rows])) if rows else 0.0
+    if len(rows) < 8 or not level > 0:
+        return None
+    theta = ca.SX.sym("theta", 4)  # log F_C, log(F_S / F_C), log V_S, sigma_S
+    F_C, F_S = ca.exp(theta[0]), ca.exp(theta[0] + theta[1])
+    residuals = []
+    for y, speeds, weights, scale in rows:
+        s = F_C + (F_S - F_C) * ca.exp(-ca.exp(theta[3] * (ca.DM(np.log(np.maximum(speeds, 1e-300))) - theta[2])))
+        residuals.append((y - ca.dot(ca.DM(weights), s)) / (scale * sigma))
+    r = ca.vertcat(*residuals)
+    solver = ca.nlpsol("staged_stribeck", "ipopt", {"x": theta, "f": 0.5 * ca.sumsqr(r)},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 200})
+    lower = [math.log(level / 30), 0.0, math.log(1e-4 * v_max), 0.3]
+    upper = [math.log(10 * level), math.log(10.0), math.log(3 * v_max), 3.0]
+    best = None
+    for v_start in (0.03, 0.3, 1.0):
+        for ratio in (1.2, 2.0):
+            x0 = [math.log(level), math.log(ratio), math.log(v_start * v_max), 1.0]
+            solution = solver(x0=x0, lbx=lower, ubx=upper)
+            cost = float(solution["f"])
+            if math.isfinite(cost) and (best is None or cost < best[0]):
+                best = (cost, np.asarray(solution["x"], dtype=float).ravel())
+    if best is None:
+        return None
+    cost, x = best
+    J = np.asarray(ca.Function("staged_jacobian", [theta], [ca.jacobian(r, theta)])(x), dtype=float)
+    try:
+        cov = np.linalg.inv(J.T @ J)
+        # relative std of F_C = exp(x0), F_S = exp(x0 + x1), V_S = exp(x2); sigma_S absolute / value
+        grad = np.array([[1, 0, 0, 0], [1, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1 / x[3]]], dtype=float)
+        std = np.sqrt(np.clip(np.diag(grad @ cov @ grad.T), 0, None))
+    except np.linalg.LinAlgError:
+        std = np.full(4, math.inf)
+    std = np.where(np.isfinite(std), std, math.inf)
+    dof = max(len(rows) - 4, 1)
+    from scipy import stats
+
+    levels = StribeckParameters(F_S=float(math.exp(x[0] + x[1])), F_C=float(math.exp(x[0])), V_S=float(math.exp(x[2])),
+                                sigma_S=float(x[3]))
+    return StagedLevels(stribeck=levels, relative_std=dict(zip(("F_C", "F_S", "V_S", "sigma_S"), map(float, std))),
+                        chi2_per_window=2 * cost / len(rows), windows=len(rows),
+                        consistent=bool(stats.chi2.sf(2 * cost, dof) >= alpha))
+
+
 def search_region_from_record(data: ExperimentData, mass: float, substeps: int = 10) -> SearchRegion:
     """The search region of a force-velocity record, from the record itself (scale-free).
 
@@ -579,7 +719,7 @@ def validate_friction_record(data: ExperimentData) -> None:
 def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Generator,
                  swarm: PSOSettings | None = None, substeps: int = 10, progress=None,
                  region: SearchRegion | None = None, zoom: int = 0, zoom_width: float = 0.1,
-                 iteration_progress=None) -> dict[int, GMSFit]:
+                 iteration_progress=None, stribeck_seed: StribeckParameters | None = None) -> dict[int, GMSFit]:
     """PSO identification of the GMS friction for each block count in ``blocks`` (thesis 5.6.1).
 
     Parameters
@@ -607,6 +747,10 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
         and uniform draws around it (0: the thesis' single swarm).
     iteration_progress : callable, optional
         ``iteration_progress(blocks, stage, iteration, best_cost)`` after every swarm iteration.
+    stribeck_seed : StribeckParameters, optional
+        Staged levels (:func:`staged_stribeck`): a share :data:`SEED_FRACTION` of the first swarm starts
+        with ``F_S / F_C, F_C, V_S, sigma_S`` there (clipped to the region) and the block parameters and
+        ``C`` uniform; the rest uniform. Only for a unit-cube region searching ``F_S / F_C``.
 
     Returns
     -------
@@ -627,6 +771,12 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
     if not 0 < zoom_width <= 0.5:
         raise InputError(f"zoom_width must lie in (0, 0.5], got {zoom_width!r}")
     swarm = swarm or PSOSettings()
+    if stribeck_seed is not None:
+        if not (region.unit and _ratio(region.logs)):
+            raise InputError("stribeck_seed: needs a record-derived region (unit cube, F_S searched as F_S / F_C)")
+        if not isinstance(stribeck_seed, StribeckParameters):
+            raise InputError(f"stribeck_seed: expected StribeckParameters, got {type(stribeck_seed).__name__}")
+        seed_unit = _stribeck_unit(region, stribeck_seed)
     u, v = data.u[None, :], data.y[None, :]
     fits = {}
     prebuild_swarm_costs(blocks, float(data.Ts), data.n_samples, int(substeps), swarm.particles, logs=region.logs)
@@ -641,7 +791,13 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
         if region.unit:
             unit_objective = lambda z, objective=objective, lower=lower, width=width: objective(lower + z * width)
             dim = lower.size
-            result = pso(unit_objective, np.zeros(dim), np.ones(dim), rng, swarm, progress=stage_progress)
+            initial = None
+            if stribeck_seed is not None:
+                initial = rng.random((swarm.particles, dim))
+                seeded = max(1, int(round(SEED_FRACTION * swarm.particles)))
+                initial[:seeded, 1:5] = seed_unit
+            result = pso(unit_objective, np.zeros(dim), np.ones(dim), rng, swarm, initial=initial,
+                         progress=stage_progress)
             history = [result.history]
             for stage in range(1, zoom + 1):
                 low = np.clip(result.x - zoom_width, 0.0, 1.0)
@@ -666,6 +822,15 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
         if progress:
             progress(b, fits[b].cost)
     return fits
+
+
+def _stribeck_unit(region: SearchRegion, stribeck: StribeckParameters) -> np.ndarray:
+    """Unit-cube coordinates 1..4 (``F_S / F_C, F_C, V_S, sigma_S``) of Stribeck levels in ``region``, clipped to
+    [0.05, 0.95] (a seed on a range's edge would hold particles there)."""
+    lower, upper = region.box(1)
+    head = [stribeck.F_S / stribeck.F_C, stribeck.F_C, stribeck.V_S, stribeck.sigma_S]
+    coords = np.array([math.log10(x) if logged else x for x, logged in zip(head, region.logs[1:5])])
+    return np.clip((coords - lower[1:5]) / (upper[1:5] - lower[1:5]), 0.05, 0.95)
 
 
 def chosen_block_count(fits: dict[int, GMSFit], tolerance: float = 0.05) -> int:

@@ -376,6 +376,7 @@ class GMSIdentification:
     identifiability: Identifiability | None = None
     crb_valid: bool = False
     wall_time: float = 0.0
+    staged: object = None
 
     @property
     def fit(self):
@@ -401,7 +402,8 @@ class GMSIdentification:
                    "cost_per_block_count": {str(b): f.cost for b, f in self.fits.items()},
                    "fits": {str(b): {**f.to_json(), **self.verdicts[b].to_json(), "diagnostics": self.diagnostics[b]}
                             for b, f in self.fits.items()},
-                   "wall_time_s": self.wall_time}
+                   "wall_time_s": self.wall_time,
+                   "staged_levels": self.staged.to_json() if self.staged is not None else None}
         return payload
 
 
@@ -496,8 +498,8 @@ def estimated_seconds(n_samples: int, substeps: int, blocks, method: str, partic
 
 def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, method: str = "pso",
                         solver: str = "ipopt", region=None, swarm=None, zoom: int = 1, substeps: int = 10,
-                        progress=None, iteration_progress=None, alpha: float = 0.01, bounds: bool = True
-                        ) -> GMSIdentification:
+                        progress=None, iteration_progress=None, alpha: float = 0.01, bounds: bool = True,
+                        staged: bool = True) -> GMSIdentification:
     """Identify the GMS friction of a record, choose the block count and judge the result.
 
     Parameters
@@ -520,6 +522,10 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
         The thesis' 50 x 50 by default.
     bounds : bool
         Compute the Cramer-Rao bounds of the chosen fit.
+    staged : bool
+        Swarm methods in a record-derived region: fit the Stribeck levels to the slides first
+        (:func:`identification.gms.staged_stribeck`) and start a share of the first swarm there
+        (a seed only: every parameter is still searched over the whole region).
 
     Returns
     -------
@@ -529,7 +535,7 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
     """
     import time
 
-    from identification.gms import chosen_block_count, identify_gms, search_region_from_record
+    from identification.gms import _ratio, chosen_block_count, identify_gms, search_region_from_record, staged_stribeck
     from identification.gms_nlp import POLISH_SCHEDULE, NLPSettings, identify_gms_nlp, polish_gms
 
     if method not in ("pso", "nlp", "pso+nlp"):
@@ -537,7 +543,7 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
     started = time.perf_counter()
     region = search_region_from_record(data, mass, substeps) if region is None else region
     blocks = list(blocks)
-    converged = {}
+    converged, levels = {}, None
     if method == "nlp":
         fits = {}
         for b in blocks:
@@ -546,8 +552,10 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
             if progress:
                 progress(b, fits[b].cost)
     else:
+        levels = staged_stribeck(data, mass) if staged and region.unit and _ratio(region.logs) else None
         fits = identify_gms(data, mass, blocks, rng, swarm, substeps, progress, region=region, zoom=zoom,
-                            iteration_progress=iteration_progress)
+                            iteration_progress=iteration_progress,
+                            stribeck_seed=levels.stribeck if levels is not None else None)
         converged = {b: f.converged for b, f in fits.items()}
         if method == "pso+nlp":
             polished = {b: polish_gms(data, mass, f, NLPSettings(schedule=POLISH_SCHEDULE, solver=solver), substeps)
@@ -560,7 +568,8 @@ def identify_gms_record(data, mass: float, blocks, rng: np.random.Generator, met
     validated = [b for b in fits if verdicts[b].success]
     chosen = min(validated) if validated else chosen_block_count(fits)
     result = GMSIdentification(method=method, solver=None if method == "pso" else solver, fits=fits, chosen=chosen,
-                               region=region, verdicts=verdicts, diagnostics=diagnostics)
+                               region=region, verdicts=verdicts, diagnostics=diagnostics,
+                               staged=levels)
     fit = fits[chosen]
     noise_std = float(np.sqrt(fit.cost))
     if bounds and noise_std > 0:
