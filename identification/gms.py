@@ -386,6 +386,7 @@ def staged_stribeck(data: ExperimentData, mass: float, alpha: float = 0.01) -> S
     if best is None:
         return None
     cost, x = best
+    x[1] = max(x[1], 0.0)  # F_S >= F_C exactly (IPOPT holds its bound up to a tolerance)
     J = np.asarray(ca.Function("staged_jacobian", [theta], [ca.jacobian(r, theta)])(x), dtype=float)
     try:
         cov = np.linalg.inv(J.T @ J)

@@ -150,3 +150,47 @@ def test_the_thesis_box_is_kept_exactly_and_record_coordinates_round_trip(case):
     for z in np.random.default_rng(0).random((50, lower.size)):
         model = region.to_params(lower + z * (upper - lower), 3)
         assert model.stribeck.F_S >= model.stribeck.F_C and abs(sum(model.alpha) - 1) < 1e-12
+
+
+def _sweep_record(truth: GMSTruth, seed: int):
+    """A slow force sweep (quasi-static sliding from rest to about 10 V_S and back, both directions)."""
+    from workbench.testing.gms_reference import Experiment
+
+    Ts, n = 1e-3, 3000
+    t = np.arange(n) * Ts
+    # the force that holds 10 V_S in steady sliding is F_C; a slow sine above F_S sweeps the speed up and down
+    u = 1.15 * truth.F_S * np.sin(2 * np.pi * t / (n * Ts / 2))
+    return record(truth, Experiment(Ts=Ts, u=u, noise_std=2e-4, peak_speed=0.0, notes=""), np.random.default_rng(seed))
+
+
+def test_staged_levels_from_quasi_static_slides_match_the_truth():
+    from identification.gms import staged_stribeck
+
+    truth = GMSTruth(mass=0.5, C=5e3, F_S=4.0, F_C=2.5, V_S=0.02, sigma_S=1.2, alpha=(0.7, 0.3), k=(2e5, 4e4))
+    levels = staged_stribeck(as_data(_sweep_record(truth, 7)), truth.mass)
+    assert levels is not None and levels.windows >= 8
+    st, rel = levels.stribeck, levels.relative_std
+    # the independent record's truth within the fit's own uncertainty (4 std) plus 2 % for the neglected lag;
+    # this sweep runs to about 50 V_S, so only F_C is determined (F_S, V_S are not asserted)
+    assert rel["F_C"] < 0.01 and abs(st.F_C / truth.F_C - 1) <= 4 * rel["F_C"] + 0.02
+    assert levels.consistent and levels.chi2_per_window < 2
+    assert staged_stribeck(as_data(_sweep_record(truth, 7)), truth.mass) == levels  # deterministic
+
+
+def test_staged_levels_say_when_the_slides_are_not_quasi_static():
+    from identification.gms import staged_stribeck
+
+    # a friction lag s/C of about a second, beside slides of about a second: F is far from s(|v|)
+    truth = GMSTruth(mass=0.5, C=3.0, F_S=4.0, F_C=2.5, V_S=0.02, sigma_S=1.2, alpha=(0.7, 0.3), k=(2e5, 4e4))
+    levels = staged_stribeck(as_data(_sweep_record(truth, 8)), truth.mass)
+    assert levels is not None and not levels.consistent and levels.chi2_per_window > 2
+
+
+def test_a_stribeck_seed_needs_a_record_region():
+    from identification.gms import THESIS_REGION, identify_gms
+    from workbench.errors import InputError
+
+    rec = _sweep_record(LIGHT, 9)
+    with pytest.raises(InputError, match="stribeck_seed"):
+        identify_gms(as_data(rec), LIGHT.mass, [1], np.random.default_rng(0), region=THESIS_REGION,
+                     stribeck_seed=StribeckParameters(1.6, 0.9, 1e-3, 0.8))
