@@ -8,7 +8,8 @@ method pso, record-derived region, one zoom swarm, Cramer-Rao bounds of the chos
 wall time; target: under 60 s with ``--cold-cache`` (a fresh compile cache, so gcc is included) on two
 cores.
 
-(b) With ``--draws N`` (default 0): N seeded draws of issue 11 item 1 through
+(b) With ``--draws N`` (default 0): N seeded draws of issue 11 item 1 (swarm seeded by the staged Stribeck
+levels, :func:`identification.gms.staged_stribeck`) through
 :func:`identification.gms_fisher.gms_robustness_trial` (machines log-uniform over mass 0.1-100 kg,
 ``F_C`` 0.01-100 N, ``F_S / F_C`` 1.1-3, ``V_S`` 1e-4-0.1 m/s, ``sigma_S`` 0.5-2, ``C`` 1-1e3, ``k_i``
 1e2-1e7 N/m, 1-4 blocks; an identification and a fresh validation record each); prints one line per
