@@ -252,16 +252,7 @@ def sliding_friction_level(u, v, Ts: float, mass: float, threshold: float) -> fl
     gives the mean friction ``(Ts sum u - m (v_end - v_start)) / (Ts L) sgn(v)`` (the velocity's noise
     enters once, not differentiated).
     """
-    moving = np.abs(v) > threshold
-    sign = np.sign(v) * moving
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], sign, [0]])) != 0)
-    levels = []
-    for start, stop in zip(edges[:-1], edges[1:]):
-        if sign[start] == 0 or stop - start < 10:
-            continue
-        run = slice(start, stop)
-        impulse = Ts * float(np.sum(u[run][:-1]))
-        levels.append((impulse - mass * (v[stop - 1] - v[start])) / (Ts * (stop - 1 - start)) * sign[start])
+    levels = [row[0] for row in slide_windows(u, v, Ts, mass, threshold, parts=1, min_samples=10)]
     return float(np.median(levels)) if levels else 0.0
 
 
@@ -802,9 +793,7 @@ def identify_gms(data: ExperimentData, mass: float, blocks, rng: np.random.Gener
             history = [result.history]
             for stage in range(1, zoom + 1):
                 low = np.clip(result.x - zoom_width, 0.0, 1.0)
-                high = np.clip(result.x + zoom_width, 0.0, 1.0)
-                high = np.where(high > low, high, np.minimum(low + 1e-9, 1.0))
-                low = np.where(high > low, low, high - 1e-9)
+                high = np.clip(result.x + zoom_width, 0.0, 1.0)  # high > low: x in [0, 1], zoom_width > 0
                 start = low + rng.random((swarm.particles, dim)) * (high - low)
                 start[0] = result.x
                 if iteration_progress:

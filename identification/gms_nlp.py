@@ -798,7 +798,6 @@ def polish_gms(data: ExperimentData, mass: float, start: GMSFit, settings: NLPSe
 
 
 def theta_of(params: GMSParameters) -> np.ndarray:
-    """The PSO/NLP coordinates ``[C, F_S, F_C, log10 V_S, sigma_S, alpha_1..N, log10 k_1..N]`` of a model."""
-    st = params.stribeck
-    return np.concatenate([[params.C, st.F_S, st.F_C, math.log10(st.V_S), st.sigma_S], params.alpha,
-                           np.log10(params.k)])
+    """The PSO/NLP coordinates ``[C, F_S, F_C, log10 V_S, sigma_S, alpha_1..N, log10 k_1..N]`` of a model
+    (the thesis' box, :meth:`identification.gms.SearchRegion.theta_of` of :data:`THESIS_REGION`)."""
+    return THESIS_REGION.theta_of(params)

@@ -593,7 +593,8 @@ def _identify_plant(data: ExperimentData, rho, warm: bool) -> np.ndarray:
         result = pem(two_mass_model(), record, plant_from_rho(rho), settings)
     if result is None or not result.converged:
         try:
-            result, _ = identify_two_mass(record, dict(zip(TwoMassParameters.names, plant_from_rho(rho))), settings)
+            result, _ = identify_two_mass(record, dict(zip(TwoMassParameters.names, plant_from_rho(rho))), settings,
+                                          structure_checks=False)
         except InputError:
             return np.asarray(rho, dtype=float)[2:]
     if not result.converged:  # closed loop: the input-independence test does not apply, convergence is the criterion

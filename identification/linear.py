@@ -106,7 +106,7 @@ def discrete_to_continuous(model: DiscreteTF) -> tuple[np.ndarray, np.ndarray]:
         If the discrete model has poles on the negative real axis or outside the unit circle,
         where no real continuous-time ZOH equivalent exists.
     """
-    num = np.concatenate([[0.0], model.b])
+    num = np.concatenate([np.zeros(model.delay), model.b])
     den = np.concatenate([[1.0], model.a])
     sys_d = control.tf2ss(control.tf(num, den, model.Ts))
     phi, gamma, c, d = (np.asarray(m, dtype=float) for m in (sys_d.A, sys_d.B, sys_d.C, sys_d.D))

@@ -47,7 +47,8 @@ from workbench.controllers.mr_inverse import (
 from identification.covariance import newey_west_covariance, prewhitened
 from identification.residuals import residual_analysis
 from identification.verdict import VALIDATION_ALPHA, Verdict, residual_checks, verdict
-from workbench.errors import InputError, require_positive
+from workbench.errors import InputError, require_positive, require_square_summable
+from workbench.outputs import finite_json
 from workbench.io import sampling_interval
 from workbench.plants.mr_damper import (
     PARAMETER_NAMES,
@@ -104,15 +105,6 @@ class DamperData:
         return legs
 
 
-def _require_square_summable(name: str, values: np.ndarray) -> None:
-    """InputError when a column's squares overflow: the least-squares sums would be infinite."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        total = float(np.sum(np.square(values)))
-    if not math.isfinite(total):
-        raise InputError(f"data: column {name} holds values too large for least squares (|{name}| up to "
-                         f"{float(np.max(np.abs(values))):.3g}: their squares overflow)")
-
-
 def displacement_legs(x, xdot, h: float) -> np.ndarray:
     """Monotone legs of the path between samples, from the cubic Hermite interpolant of ``x`` and ``xdot``.
 
@@ -156,7 +148,7 @@ def displacement_legs(x, xdot, h: float) -> np.ndarray:
     return legs
 
 
-def damper_data(t, x, v, F, velocity: str = "central", xdot=None) -> DamperData:
+def damper_data(t, x, v, F, velocity: str = "central", xdot=None, line=None) -> DamperData:
     """Validate a ``t, x, v, F`` record (s, m, V, N) and derive the velocity and the path of ``z``.
 
     Parameters
@@ -170,6 +162,8 @@ def damper_data(t, x, v, F, velocity: str = "central", xdot=None) -> DamperData:
         ``"column"``: ``xdot`` as given (a measured velocity).
     xdot : array_like (N,), optional
         A measured velocity (m/s); required by and only with ``velocity="column"``.
+    line : callable, optional
+        Sample index -> the file's line, so that sampling messages name lines (:func:`workbench.io.read_table`).
 
     Raises
     ------
@@ -192,7 +186,7 @@ def damper_data(t, x, v, F, velocity: str = "central", xdot=None) -> DamperData:
         if not np.all(np.isfinite(a)):
             k = int(np.flatnonzero(~np.isfinite(a))[0])
             raise InputError(f"data: column {name} has a NaN or inf value at sample {k + 1}")
-    h = sampling_interval(t)
+    h = sampling_interval(t, line=line)
     with np.errstate(over="ignore", invalid="ignore"):
         if velocity == "forward":
             data = DamperData(h=h, xdot=np.diff(x) / h, voltage=v[:-1], force=F[:-1], velocity="forward")
@@ -204,7 +198,7 @@ def damper_data(t, x, v, F, velocity: str = "central", xdot=None) -> DamperData:
     if not (np.all(np.isfinite(data.xdot)) and np.all(np.isfinite(data.legs()))):
         raise InputError(f"data: column {derived} holds values too large for the fit (their differences overflow)")
     for name, values in (("F", data.force), ("v", data.voltage), (derived, data.xdot)):
-        _require_square_summable(name, values)
+        require_square_summable(f"data: column {name}", name, values)
     if not np.any(data.xdot > 0) or not np.any(data.xdot < 0):
         raise InputError("data: column x must move both ways (the damper's hysteresis, hence a_0, is seen only "
                          "when the velocity changes sign)")
@@ -362,7 +356,7 @@ class MRBatchFit:
     def to_json(self) -> dict:
         """Estimates, standard deviations (``null`` where undefined), the verdict and its diagnostics."""
         def plain(values):
-            return [float(v) if math.isfinite(v) else None for v in np.asarray(values, dtype=float).ravel()]
+            return finite_json(np.asarray(values, dtype=float).ravel().tolist())
 
         return {"params": dict(zip(self.names, self.x.tolist())), "std": dict(zip(self.names, plain(self.std))),
                 "std_classical": dict(zip(self.names, plain(np.sqrt(np.clip(np.diag(self.cov_classical), 0, None))))),

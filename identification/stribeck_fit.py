@@ -38,7 +38,7 @@ from identification.covariance import newey_west_covariance
 from identification.residuals import residual_analysis
 from identification.verdict import VALIDATION_ALPHA, Verdict, verdict
 from workbench.io import read_columns
-from workbench.errors import InputError
+from workbench.errors import InputError, require_square_summable
 from workbench.plants.stribeck import StribeckParameters
 
 MAX_ORDER = 20
@@ -201,10 +201,7 @@ def _validate(v, f, min_points: int = 1) -> tuple[np.ndarray, np.ndarray]:
         bad = np.flatnonzero(~np.isfinite(x))
         if bad.size:
             raise InputError(f"{name} holds NaN or inf ({bad.size} value(s), first at index {bad[0]})")
-        with np.errstate(over="ignore"):
-            if not math.isfinite(float(np.sum(np.square(x)))):
-                raise InputError(f"{name} holds values too large for least squares (|{name}| up to "
-                                 f"{float(np.max(np.abs(x))):.3g}: their squares overflow)")
+        require_square_summable(name, name, x)
     if v.size < min_points:
         raise InputError(f"{v.size} data point(s), need at least {min_points}")
     speed = np.abs(v)
@@ -378,8 +375,8 @@ def fit_polynomial(v, f, order: int, covariance: str = "auto", alpha: float = VA
     validated = all(passed for passed, _ in checks.values())
     cov, kind, extra = cov_classical, "classical", []
     if not validated and covariance == "auto":
-        kind = "newey-west"
         if regular:
+            kind = "newey-west"
             by_speed = np.argsort(speed, kind="stable")
             hac_scaled, bandwidth = newey_west_covariance(A[by_speed], residual[by_speed])
             cov = D[:, None] * hac_scaled * D[None, :]
@@ -387,7 +384,7 @@ def fit_polynomial(v, f, order: int, covariance: str = "auto", alpha: float = VA
                          f"points) because the residual checks fail: they hold for the residuals' correlation, "
                          f"about the best polynomial of this order, not for a curve it does not describe")
     std = np.sqrt(np.clip(np.diag(cov), 0, None))
-    result_verdict = verdict(bool(np.all(np.isfinite(beta))), checks, extra)
+    result_verdict = verdict(True, checks, extra)  # beta is finite: checked above
     return PolynomialFit(
         beta=beta, std=std, cov=cov, order=order, range=(float(speed.min()), float(speed.max())),
         rms=float(np.sqrt(cost / speed.size)), max_error=float(np.max(np.abs(residual))), cost=cost,

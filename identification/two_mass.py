@@ -42,7 +42,8 @@ def parse_initial(text: str) -> dict[str, float]:
 
 
 def identify_two_mass(
-    data: ExperimentData, initial: dict[str, float] | None = None, settings: PEMSettings | None = None
+    data: ExperimentData, initial: dict[str, float] | None = None, settings: PEMSettings | None = None,
+    structure_checks: bool = True,
 ) -> tuple[PEMResult, dict]:
     """Estimate ``J1, C1, J2, C2, K1`` with uncertainty from an open-loop record.
 
@@ -50,6 +51,10 @@ def identify_two_mass(
     the thesis' values. User guesses, when given (all five, or some: the rest then come from the
     data), are a second start; the estimate with the lower cost among the converged ones is returned,
     since the output-error cost of a lightly damped resonance has local minima.
+
+    ``structure_checks=False`` skips :func:`with_structure_checks` (the noise-level test and, when validation
+    fails, the diagnosis refits): for callers that read only the estimate, such as IFT's closed-loop records,
+    where the input-independence test does not apply.
 
     Returns
     -------
@@ -82,7 +87,7 @@ def identify_two_mass(
                for name, start in starts.items()}
     summary["chosen"] = chosen
     result = results[chosen]
-    if result.converged:
+    if result.converged and structure_checks:
         result = with_structure_checks(result, data)
     return result, summary
 

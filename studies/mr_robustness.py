@@ -9,13 +9,11 @@ the displacement. :func:`mr_robustness_trial` reports the relative errors, wheth
 truth and the verdict; :func:`bouc_wen_trial` fits a Bouc-Wen record (a damper the model cannot describe) and
 reports whether the verdict says so.
 
-``python -m studies.mr_robustness [DRAWS] [SEED]`` runs the acceptance measurement and prints its summary.
+``workbench reproduce identification-robustness`` runs the acceptance measurement over these trials.
 """
 
 from __future__ import annotations
 
-import math
-import sys
 import time
 
 import numpy as np
@@ -92,37 +90,3 @@ def bouc_wen_trial(rng: np.random.Generator, duration: float = 20.0, h: float = 
     fit = batch_least_squares(damper_data(record.t, record.x, record.v, force))
     return {"validated": fit.verdict.validated, "converged": fit.converged, "warnings": list(fit.verdict.warnings),
             "relative_rms": fit.rms / float(np.sqrt(np.mean(force ** 2))), "covariance": fit.covariance}
-
-
-def summarise(trials: list[dict]) -> dict:
-    """Rates over well-specified trials: all six within 5 %, +-2 sigma coverage per parameter and overall,
-    median and worst relative errors, validated rate."""
-    errors = np.array([[abs(t["relative_error"][n]) for n in PARAMETER_NAMES] for t in trials])
-    covered = np.array([[t["covered"][n] for n in PARAMETER_NAMES] for t in trials])
-    return {"draws": len(trials), "within_5_percent": float(np.mean([t["within_5_percent"] for t in trials])),
-            "coverage_2sigma": float(covered.mean()),
-            "coverage_2sigma_by_parameter": dict(zip(PARAMETER_NAMES, covered.mean(axis=0).tolist())),
-            "median_abs_error": dict(zip(PARAMETER_NAMES, np.median(errors, axis=0).tolist())),
-            "worst_abs_error": dict(zip(PARAMETER_NAMES, errors.max(axis=0).tolist())),
-            "validated": float(np.mean([t["validated"] for t in trials])),
-            "converged": float(np.mean([t["converged"] for t in trials]))}
-
-
-def main(argv: list[str]) -> int:
-    draws = int(argv[0]) if argv else 50
-    seed = int(argv[1]) if len(argv) > 1 else 0
-    rng = np.random.default_rng(seed)
-    trials = [mr_robustness_trial(rng) for _ in range(draws)]
-    summary = summarise(trials)
-    print(f"well-specified, {draws} draws (seed {seed}):")
-    for key, value in summary.items():
-        print(f"  {key}: {value}")
-    mismatch = [bouc_wen_trial(rng) for _ in range(max(10, draws // 5))]
-    detected = sum(not m["validated"] for m in mismatch)
-    print(f"Bouc-Wen fitted by the LuGre-type model: {detected} of {len(mismatch)} not validated; relative RMS "
-          f"residual median {np.median([m['relative_rms'] for m in mismatch]):.3g}")
-    return 0 if math.isfinite(summary["coverage_2sigma"]) else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main(sys.argv[1:]))

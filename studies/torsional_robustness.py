@@ -5,8 +5,7 @@ or a three-disk chain built around it, simulates a record with the independent r
 integration of the chain for the record's inter-sample input, white output noise), and identifies it with
 :func:`identification.two_mass.identify_two_mass` under an assumed inter-sample behaviour.
 
-``python -c "from studies.torsional_robustness import torsional_robustness_summary as s; print(s(50))"`` runs
-the acceptance measurement.
+``workbench reproduce identification-robustness`` runs the acceptance measurement over these trials.
 """
 
 from __future__ import annotations
@@ -82,30 +81,3 @@ def torsional_robustness_trial(rng: np.random.Generator, case: str = "well-speci
         true = np.array([truth[k] for k in names])
         out["within_2_std"] = dict(zip(names, (np.abs(result.x - true) <= 2 * result.std).tolist()))
     return out
-
-
-def torsional_robustness_summary(draws: int = 50, seed: int = 0, cases=tuple(ROBUSTNESS_CASES)) -> dict:
-    """Coverage of +-2 std, validation rate and wall time per case over ``draws`` seeded draws.
-
-    ``python -c "from studies.torsional_robustness import torsional_robustness_summary as s; print(s(50))"``.
-    For the well-specified cases ``1 - validated_rate`` is the false-alarm rate (near ``1 - (1 - alpha)^3``
-    for three tests at ``alpha``, the F test being conservative); for the others ``1 - validated_rate``
-    is the detection rate.
-    """
-    summary = {}
-    for index, case in enumerate(cases):
-        trials = [torsional_robustness_trial(np.random.default_rng([seed, index, k]), case) for k in range(draws)]
-        entry = {"draws": draws, "converged_rate": float(np.mean([t["converged"] for t in trials])),
-                 "validated_rate": float(np.mean([t["validated"] for t in trials])),
-                 "median_wall_time": float(np.median([t["wall_time"] for t in trials]))}
-        covered = [t["within_2_std"] for t in trials if t["within_2_std"] is not None]
-        if covered:
-            names = TwoMassParameters.names
-            entry["coverage_2_std"] = {k: float(np.mean([c[k] for c in covered])) for k in names}
-            validated_covered = [t["within_2_std"] for t in trials if t["within_2_std"] is not None and t["validated"]]
-            if validated_covered:
-                entry["coverage_2_std_validated"] = {k: float(np.mean([c[k] for c in validated_covered])) for k in names}
-            errors = [max(abs(t["estimate"][k] / t["truth"][k] - 1) for k in names) for t in trials if t["estimate"]]
-            entry["median_worst_relative_error"] = float(np.median(errors))
-        summary[case] = entry
-    return summary

@@ -5,7 +5,7 @@ equations with scipy and integrated exactly for the record's inter-sample input,
 far from the thesis' ECP 205 (inertias 1e-4..1 kg m^2, resonances 10..300 rad/s). A well-specified
 record must be validated with the truth inside its reported std; a record of another inter-sample
 input, or of a three-disk chain, must not be validated and must say what to try. The coverage of
-+-2 std over 50 draws per case is measured by ``studies.torsional_robustness.torsional_robustness_summary``
++-2 std over many draws per case is measured by the study ``identification-robustness``
 (docs/torsional-identification.md); here a few draws.
 """
 

@@ -35,6 +35,19 @@ def require_nonnegative(name: str, value: float, unit: str = "") -> float:
     return number
 
 
+def require_square_summable(label: str, symbol: str, values) -> None:
+    """Raise :class:`InputError` when the squares of ``values`` overflow (a least-squares sum would be infinite):
+    ``"{label} holds values too large for least squares (|{symbol}| up to ...: their squares overflow)"``."""
+    import numpy as np
+
+    values = np.asarray(values, dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        total = float(np.sum(np.square(values)))
+    if not math.isfinite(total):
+        raise InputError(f"{label} holds values too large for least squares (|{symbol}| up to "
+                         f"{float(np.max(np.abs(values))):.3g}: their squares overflow)")
+
+
 # Exit codes of the ``workbench`` command (README, "Exit codes").
 EXIT_OK = 0  # success, and the result validated
 EXIT_NOT_VALIDATED = 1  # a result exists but is not validated, or the solver did not converge

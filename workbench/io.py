@@ -41,7 +41,7 @@ by :func:`numpy.loadtxt` (C); so is a chunk with text in columns that are not re
 line is then taken from its commas. Any other chunk (comments, blank lines, quotes, an error) is parsed
 line by line by the csv module with the rules above, so every message comes from one place. Only the
 needed columns are kept, as one float64 array each: a 2-million-row road reads in ~1-2 s and peaks at
-about 2x its numeric size (``benchmarks/bench_csv.py``).
+about 2x its numeric size (``read_columns``; 3x for ``load_road``, which also integrates ``zr``) (``benchmarks/bench_csv.py``).
 """
 
 from __future__ import annotations

@@ -39,24 +39,28 @@ def format_bytes(n: float) -> str:
     raise AssertionError  # unreachable
 
 
-def require_memory(flag: str, value, needed_bytes: float, largest_value, what: str, unit: str = "") -> None:
-    """Refuse a request that would need more than :data:`MEMORY_SHARE` of the available memory.
+def require_memory(flag: str, value: float, base_bytes: float, bytes_per_unit: float, what: str, unit: str = "",
+                   extra: float = 0.0) -> None:
+    """Refuse a request whose memory, ``base_bytes + bytes_per_unit (value + extra)``, exceeds
+    :data:`MEMORY_SHARE` of the available memory; the message gives the estimate and the largest ``value`` that fits.
 
     Parameters
     ----------
     flag, value
-        The flag that sets the size and the value given (for the message).
-    needed_bytes : float
-        Estimated peak memory of the request.
-    largest_value
-        The largest value of ``flag`` that fits (for the hint).
+        The flag that sets the size and the value given.
+    base_bytes, bytes_per_unit : float
+        The measured footprint: a fixed part and the part per unit of ``value``.
     what : str
-        What would need the memory ("a 1e9 s experiment").
+        What would need the memory ("an experiment of 1e9 s").
     unit : str
-        Unit of ``flag``'s value.
+        Unit of ``value``.
+    extra : float
+        Units the request adds beyond ``value`` (e.g. an adaptation run before the tracking run).
     """
     available = available_memory()
-    if needed_bytes > MEMORY_SHARE * available:
+    needed = base_bytes + bytes_per_unit * (value + extra)
+    if needed > MEMORY_SHARE * available:
+        largest = (MEMORY_SHARE * available - base_bytes) / bytes_per_unit - extra
         suffix = f" {unit}" if unit else ""
-        raise InputError(f"{flag} {value:g}{suffix}: {what} would need about {format_bytes(needed_bytes)} of memory, "
-                         f"more than the {format_bytes(available)} available; use at most {flag} {largest_value:.3g}")
+        raise InputError(f"{flag} {value:g}{suffix}: {what} would need about {format_bytes(needed)} of memory, "
+                         f"more than the {format_bytes(available)} available; use at most {flag} {largest:.3g}")

@@ -37,48 +37,33 @@ def positive_int(flag: str):
 LARGEST = 1e150  # a flag's value whose square would overflow is refused
 
 
-def positive_float(flag: str, largest: float = LARGEST, unit: str = ""):
-    """An argparse type: a number in ``(0, largest]``, the error naming ``flag``."""
-    within = f" in {unit}" if unit else ""
-
+def _float_type(flag: str, domain: str, accepts, largest: float, unit: str = ""):
+    """An argparse type: a finite number that ``accepts`` and of magnitude at most ``largest``, else one line
+    ``"{flag} must be {domain}, got ..."`` (or ``"... must be at most ..."``)."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number{within}, got {text!r}") from None
-        if not 0 < value < float("inf"):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite positive number{within}, got {text!r}")
-        if value > largest:
-            raise argparse.ArgumentTypeError(f"{flag} must be at most {largest:g}{' ' + unit if unit else ''}, "
-                                             f"got {text!r}")
+            value = math.nan
+        if not (math.isfinite(value) and accepts(value)):
+            raise argparse.ArgumentTypeError(f"{flag} must be {domain}, got {text!r}")
+        if abs(value) > largest:
+            raise argparse.ArgumentTypeError(f"{flag} must be at most {largest:g}{' ' + unit if unit else ''} in "
+                                             f"magnitude, got {text!r}")
         return value
     return parse
+
+
+def positive_float(flag: str, largest: float = LARGEST, unit: str = ""):
+    """An argparse type: a number in ``(0, largest]``, the error naming ``flag``."""
+    return _float_type(flag, f"a finite positive number{' in ' + unit if unit else ''}", lambda v: v > 0, largest, unit)
 
 
 def nonnegative_float(flag: str, largest: float = LARGEST):
     """An argparse type: a number in ``[0, largest]``, the error naming ``flag``."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number >= 0, got {text!r}") from None
-        if not (math.isfinite(value) and value >= 0):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite number >= 0, got {text!r}")
-        if value > largest:
-            raise argparse.ArgumentTypeError(f"{flag} must be at most {largest:g}, got {text!r}")
-        return value
-    return parse
+    return _float_type(flag, "a finite number >= 0", lambda v: v >= 0, largest)
 
 
 def finite_float(flag: str, largest: float = LARGEST):
     """An argparse type: a number of magnitude at most ``largest``, the error naming ``flag``."""
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{flag} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and abs(value) <= largest):
-            raise argparse.ArgumentTypeError(f"{flag} must be a finite number of magnitude at most {largest:g}, "
-                                             f"got {text!r}")
-        return value
-    return parse
+    return _float_type(flag, "a finite number", lambda v: True, largest)

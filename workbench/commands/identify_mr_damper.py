@@ -36,7 +36,7 @@ def run(args) -> int:
     """Identify, print the estimates and the verdict, write ``--json``; bad input raises :class:`InputError`."""
     from identification.mr_damper import batch_least_squares, damper_data
     from workbench.errors import InputError
-    from workbench.io import read_table, sampling_interval
+    from workbench.io import read_table
     from workbench.outputs import check_output, write_json_atomically
 
     if args.json is not None:
@@ -47,9 +47,8 @@ def run(args) -> int:
     if velocity == "column" and not has_column:
         raise InputError(f"--velocity column: {args.data.name} has no {VELOCITY_COLUMN} column")
     t, x, v, F = (table[name] for name in COLUMNS)
-    if t.size >= 2:
-        sampling_interval(t, line=table.line)  # messages name the file's lines
-    data = damper_data(t, x, v, F, velocity=velocity, xdot=table[VELOCITY_COLUMN] if velocity == "column" else None)
+    data = damper_data(t, x, v, F, velocity=velocity, xdot=table[VELOCITY_COLUMN] if velocity == "column" else None,
+                       line=table.line)
     fit = batch_least_squares(data)
     source = {"column": "the xdot column", "central": "central differences of x",
               "forward": "forward differences of x (held over the sample)"}[velocity]

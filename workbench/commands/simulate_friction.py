@@ -126,7 +126,7 @@ def run(args) -> int:
     from workbench.plants.friction import THESIS_GMS
     from workbench.plants.stribeck import stribeck_curve
     from workbench.errors import EXIT_NOT_VALIDATED as EXIT_FAILED
-    from workbench.limits import available_memory, require_memory
+    from workbench.limits import require_memory
     from workbench.outputs import check_output, write_json_atomically
     from workbench.trajectories import multisine_velocity
 
@@ -134,10 +134,9 @@ def run(args) -> int:
         check_output(args.json, "--json")
     study = FrictionControlSettings()
     h = study.Ts / study.substeps
-    simulated = args.duration + (args.adapt if args.controller == "adaptive" else 0.0)
-    require_memory("--duration", args.duration, BASE_BYTES + BYTES_PER_STEP * simulated / h,
-                   (0.8 * available_memory() - BASE_BYTES) * h / BYTES_PER_STEP - (simulated - args.duration),
-                   f"a run of {simulated:g} s simulated at h = {h:g} s", "s")
+    adapt = args.adapt if args.controller == "adaptive" else 0.0
+    require_memory("--duration", args.duration, BASE_BYTES, BYTES_PER_STEP / h,
+                   f"a run of {args.duration + adapt:g} s simulated at h = {h:g} s", "s", extra=adapt)
     plant = Plant(THESIS_GMS, 1.0)
     rng = np.random.default_rng(args.seed)
     mode = "velocity" if args.trajectory == "vstep" else "position"

@@ -125,7 +125,7 @@ def run(args) -> int:
     from workbench.controllers.two_dof import TwoDOFSettings
     from workbench.experiment import SensorSettings, VirtualECP205
     from workbench.errors import EXIT_NOT_VALIDATED
-    from workbench.limits import available_memory, require_memory
+    from workbench.limits import require_memory
     from workbench.outputs import check_output, write_json_atomically
     from workbench.plants.torsional import THESIS_PLANTS, TwoMassParameters
 
@@ -133,14 +133,12 @@ def run(args) -> int:
         check_output(args.json, "--json", [args.plant])
     if args.duration < TUNE_MIN_DURATION:
         raise InputError(f"--duration must be at least {TUNE_MIN_DURATION:g} s, got {args.duration:g}")
-    samples_per_second = 1.0 / TwoDOFSettings().Ts
-    require_memory("--duration", args.duration, BASE_BYTES + BYTES_PER_SAMPLE * args.duration * samples_per_second,
-                   (0.8 * available_memory() - BASE_BYTES) / (BYTES_PER_SAMPLE * samples_per_second),
+    controller = TwoDOFSettings()
+    require_memory("--duration", args.duration, BASE_BYTES, BYTES_PER_SAMPLE / controller.Ts,
                    f"an experiment of {args.duration:g} s", "s")
     truth = THESIS_PLANTS[args.ratio] if args.plant is None else _load_plant(args.plant)
     plant_label = f"thesis' {args.ratio} plant" if args.plant is None else f"plant of {args.plant}"
     rho0 = _initial_rho(args.initial, THESIS_INITIAL_RHO[args.ratio])
-    controller = TwoDOFSettings()
     if not loop_is_stable(truth.vector(), gains(rho0), controller):
         raise InputError(f"--initial: the initial controller KP = {rho0[0]:g} N m s/rad, KI = {rho0[1]:g} N m/rad "
                          f"destabilises the {plant_label}; start from smaller gains")

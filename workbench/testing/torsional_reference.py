@@ -19,7 +19,6 @@ exactly zero- or first-order held; :func:`simulate_chain_ode` integrates the sam
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,10 +230,3 @@ def three_mass_like(rng: np.random.Generator, two: Chain) -> Chain:
     J3 = J2 * rng.uniform(0.5, 1.5)
     K2 = K1 * 10 ** rng.uniform(np.log10(0.5), np.log10(2))
     return Chain((J1, J2, J3), (C1, C2, C2 * J3 / J2), (K1, K2))
-
-
-def timed(fn, *args, **kwargs):
-    """``(result, wall seconds)`` of ``fn(*args, **kwargs)``."""
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start
