@@ -74,7 +74,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from identification.gms import (THESIS_LOGS, THESIS_REGION, GMSFit, SearchRegion, swarm_cost,
+from identification.gms import (THESIS_LOGS, THESIS_REGION, GMSFit, SearchRegion, _to_p, swarm_cost,
                                 validate_friction_record)
 from workbench.compile import compiled, evaluate
 from workbench.errors import InputError, require_positive
@@ -164,11 +164,7 @@ def smooth_gms_mass_step(n_blocks: int, Ts: float, substeps: int = 10) -> ca.Fun
 def _theta_to_p(n_blocks: int, logs: tuple = THESIS_LOGS):
     """The PSO's position -> GMS vector map (:func:`identification.gms.to_params` without the sorting)."""
     theta = ca.SX.sym("theta", 5 + 2 * n_blocks)
-    weights, log_k = theta[5:5 + n_blocks], theta[5 + n_blocks:]
-    C, F_S, F_C, V_S, sigma_S = (10 ** theta[i] if logs[i] else theta[i] for i in range(5))
-    F_S = F_C * F_S if len(logs) > 5 and logs[5] else F_S  # F_S / F_C searched (identification.gms.RECORD_LOGS)
-    p = ca.vertcat(C, F_S, ca.fmin(F_C, F_S), V_S, sigma_S, weights / ca.sum1(weights), 10 ** log_k)
-    return ca.Function("theta_to_p", [theta], [p])
+    return ca.Function("theta_to_p", [theta], [_to_p(theta, n_blocks, logs)])
 
 
 @lru_cache(maxsize=32)

@@ -145,10 +145,10 @@ def diagnose(result: PEMResult, data: ExperimentData) -> list[str]:
 
 def with_structure_checks(result: PEMResult, data: ExperimentData) -> PEMResult:
     """``result`` with the noise-level check added to its verdict and, if it fails validation, the diagnosis."""
-    level = noise_level_test(result, data)
     base = result.verdict
     if "exact_fit" in base.checks:
         return result
+    level = noise_level_test(result, data)
     failed_messages = iter(base.warnings)  # the failed checks' warnings come first, in the checks' order
     checks = {}
     for name, passed in base.checks.items():
